@@ -5,7 +5,7 @@ Reads the gyro (``ImuSample`` records) and the camera's orientation from a sessi
 - a pose topic (``TrackedPose`` or ``FrameTransform`` of the camera, ``T_<world>_<cam>``: from a
   board, an external tracker or a SLAM system; poses with ``tracking_valid`` false are skipped), or
 - an image topic with a board and the camera's intrinsics: the board's pose per image by
-  ``cv2.solvePnP`` (:func:`calibrate.tracker_procedure.board_pose_pnp`), the board held still;
+  ``cv2.solvePnP`` (:func:`calibrate.board_poses.board_pose_pnp`), the board held still;
 
 and runs :func:`calibrate.imu_camera.calibrate_imu_camera` on the log times of both. It writes
 ``T_<imu>_<cam>`` (the rotation; the translation is zero: rates do not observe it) and
@@ -69,12 +69,15 @@ def _orientations_from_poses(log: str, topic: str) -> tuple[np.ndarray, np.ndarr
 def _orientations_from_board(log: str, topic: str, board: str, intrinsics: str) -> tuple[np.ndarray, np.ndarray, str, int]:
     from acquire.frames import invert_transforms
     from calibrate.boards import parse_board
-    from calibrate.procedures import load_views
-    from calibrate.tracker_procedure import _image_frame, board_poses, read_intrinsics
+    from calibrate.board_poses import board_poses, resolve_intrinsics
+    from calibrate.views import image_frame, load_views
 
     views = load_views(log, topic)
-    frame = _image_frame(log, topic)
-    poses, _, _ = board_poses(views, parse_board(board), intrinsics=read_intrinsics(intrinsics, frame), model="")
+    frame = image_frame(log, topic)
+    intr = resolve_intrinsics(intrinsics, log=log, frame=frame)
+    if intr is None:
+        raise ConfigError("the imu-camera procedure needs the camera's intrinsics: --intrinsics FILE or 'log'")
+    poses, _, _ = board_poses(views, parse_board(board), intrinsics=intr, model="")
     ok = [i for i, (T, _, _) in enumerate(poses) if T is not None]
     if len(ok) < 10:
         raise CalibrationError(f"the board was found in {len(ok)} of {len(views)} images on {topic}; keep the whole "

@@ -32,12 +32,14 @@ import numpy as np
 from acquire.errors import CalibrationError, ConfigError, FrameError
 from acquire.frames import interpolate_transforms, invert_transform, invert_transforms, make_transform
 from calibrate.averaging import TransformAverage, average_transforms
-from calibrate.boards import BoardSpec, detect_board, parse_board
+from calibrate.board_poses import board_poses, resolve_intrinsics
+from calibrate.boards import BoardSpec, parse_board
 from calibrate.chains import camera_in_tracker0, hand_eye, relative_tracker_poses, tracker_chain_views
-from calibrate.files import calibration_document, read_calibration, transform_entry, write_calibration
+from calibrate.files import calibration_document, transform_entry, write_calibration
 from calibrate.report import Report
+from calibrate.views import image_frame, load_views
 
-__all__ = ["TrackerCalibration", "PoseTrack", "read_pose_track", "read_intrinsics", "board_pose_pnp",
+__all__ = ["TrackerCalibration", "PoseTrack", "read_pose_track",
            "tracker_calibration"]
 
 WHAT_TO_RECORD = ("record the scene camera seeing the whole chessboard from 15+ head poses (turn the head "
@@ -116,117 +118,6 @@ def _pose(position, quat_xyzw) -> np.ndarray:
     return make_transform(Rotation.from_quat(np.asarray(quat_xyzw, float)).as_matrix(), np.asarray(position, float))
 
 
-def _image_frame(log: str | Path, topic: str) -> str:
-    from acquire.log_reader import LogReader
-
-    with LogReader(log) as reader:
-        for msg in reader.messages([topic]):
-            return getattr(msg.record, "frame_id", "") or "camera"
-    return "camera"
-
-
-# --------------------------------------------------------------------------------------------
-# intrinsics and board poses
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    name: str
-    K: np.ndarray
-    D: np.ndarray
-    model: str
-    image_size: tuple[int, int]
-
-
-def read_intrinsics(path: str | Path, camera: str = "") -> CameraIntrinsics:
-    """A camera's intrinsics from a calibration file's ``cameras:`` (``camera``, or its only one)."""
-    doc = read_calibration(path)
-    cameras = doc.get("cameras") or {}
-    if not cameras:
-        raise ConfigError(f"{path}: holds no cameras: write one with gazerig calibrate intrinsics")
-    if camera and camera in cameras:
-        name = camera
-    elif len(cameras) == 1:
-        name = next(iter(cameras))
-    else:
-        raise ConfigError(f"{path}: holds cameras {sorted(cameras)}; none is {camera!r} (pass --intrinsics-camera)")
-    c = cameras[name]
-    try:
-        K = np.asarray(c["K"], dtype=float).reshape(3, 3)
-        D = np.asarray(c.get("D", []), dtype=float).reshape(-1)
-        model = str(c.get("distortion_model", "plumb_bob"))
-        size = (int(c["width"]), int(c["height"]))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ConfigError(f"{path}: camera {name!r} needs width, height, K (9 numbers), D: {exc}") from None
-    if model not in ("plumb_bob", "kannala_brandt"):
-        raise ConfigError(f"{path}: camera {name!r} has distortion_model {model!r}; plumb_bob or kannala_brandt")
-    return CameraIntrinsics(name, K, D, model, size)
-
-
-def board_pose_pnp(detection, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, float]:
-    """``(T_cam_board, reprojection RMS px)`` of one detection by ``cv2.solvePnP`` (iterative LM)."""
-    import cv2
-    from scipy.spatial.transform import Rotation
-
-    obj = np.asarray(detection.object_points, np.float64)
-    img = np.asarray(detection.image_points, np.float64).reshape(-1, 1, 2)
-    if intrinsics.model == "kannala_brandt":  # undistort to normalised coordinates, then a unit pinhole
-        img_n = cv2.fisheye.undistortPoints(img, intrinsics.K, intrinsics.D[:4])
-        K, D = np.eye(3), np.zeros(5)
-    else:
-        img_n, K, D = img, intrinsics.K, intrinsics.D
-    ok, rvec, tvec = cv2.solvePnP(obj, img_n, K, D, flags=cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        raise CalibrationError("cv2.solvePnP found no board pose")
-    if intrinsics.model == "kannala_brandt":
-        proj, _ = cv2.fisheye.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, intrinsics.K, intrinsics.D[:4])
-    else:
-        proj, _ = cv2.projectPoints(obj, rvec, tvec, intrinsics.K, intrinsics.D)
-    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img.reshape(-1, 2)) ** 2, axis=1))))
-    return make_transform(Rotation.from_rotvec(rvec.reshape(3)).as_matrix(), tvec.reshape(3)), rms
-
-
-def board_poses(views, board: BoardSpec, *, intrinsics: CameraIntrinsics | None, model: str,
-                max_pnp_rms_px: float = 2.0, wanted=None):
-    """Per view ``(T_cam_board or None, reason, reprojection RMS)`` and the camera's intrinsics entry.
-
-    With ``intrinsics`` given only the ``wanted`` views (a bool per view; all by default) are searched
-    for the board; without, every view is (they all help the intrinsic calibration).
-    """
-    from calibrate.intrinsics import calibrate_intrinsics
-
-    wanted = [True] * len(views) if wanted is None or intrinsics is None else list(wanted)
-    detections = [detect_board(v.image, board)[0] if w else None for v, w in zip(views, wanted)]
-    out: list[tuple[np.ndarray | None, str, float]] = [(None, "no board detected", float("nan"))] * len(views)
-    if intrinsics is None:
-        cal = calibrate_intrinsics(detections, model)
-        for r in cal.rejected:
-            out[r.index] = (None, f"intrinsics: {r.reason}", float("nan"))
-        for i, T, rms in zip(cal.views, cal.T_cam_board, cal.per_view_rms_px):
-            out[i] = (T, "", float(rms))
-        width, height = cal.image_size
-        entry = {"width": width, "height": height, "distortion_model": cal.model, "K": cal.K.reshape(-1),
-                 "D": cal.D.reshape(-1), "rms_px": cal.rms_px, "std": dict(cal.std)}
-        return out, entry, detections
-    for i, d in enumerate(detections):
-        if d is None:
-            continue
-        if tuple(d.image_size) != tuple(intrinsics.image_size):
-            out[i] = (None, f"image size {d.image_size[0]}x{d.image_size[1]} is not the intrinsics' "
-                            f"{intrinsics.image_size[0]}x{intrinsics.image_size[1]}", float("nan"))
-            continue
-        try:
-            T, rms = board_pose_pnp(d, intrinsics)
-        except CalibrationError as exc:
-            out[i] = (None, str(exc), float("nan"))
-            continue
-        out[i] = (T, "", rms) if rms <= max_pnp_rms_px else (
-            None, f"board pose reprojects with RMS {rms:.2f} px > {max_pnp_rms_px} px", rms)
-    entry = {"width": intrinsics.image_size[0], "height": intrinsics.image_size[1],
-             "distortion_model": intrinsics.model, "K": intrinsics.K.reshape(-1), "D": intrinsics.D}
-    return out, entry, detections
-
-
 def read_board_in_tracker(path: str | Path, tracker_frame: str, board_frame: str = "board") -> np.ndarray:
     """``T_<board>_<tracker>`` (the board-on-tracker transform, ``T_cb_tra1``) from a calibration or rig file.
 
@@ -298,8 +189,6 @@ def tracker_calibration(log: str | Path, board: BoardSpec | str, *, camera_topic
                         max_gap_s: float = 0.05, hand_eye_method: str = "park", out: str | Path,
                         report_dir: str | Path | None = None, overwrite: bool = False) -> TrackerCalibration:
     """``T_<head tracker>_<camera>`` from a session log (module docstring); writes ``out`` (and a report)."""
-    from calibrate.procedures import load_views
-
     log = str(log)
     if (board_in_tracker is None) == (not use_hand_eye):
         raise ConfigError("give exactly one of --board-in-tracker FILE (the board-on-tracker transform is known) "
@@ -315,8 +204,8 @@ def tracker_calibration(log: str | Path, board: BoardSpec | str, *, camera_topic
                           f"both trackers must come from one position sensor")
     T_cb_tra1 = read_board_in_tracker(board_in_tracker, carrier.body, board_frame) if board_in_tracker else None
     views = load_views(log, camera_topic)
-    camera_frame = _image_frame(log, camera_topic)
-    intr = read_intrinsics(intrinsics, camera_frame) if intrinsics else None
+    camera_frame = image_frame(log, camera_topic)
+    intr = resolve_intrinsics(intrinsics, log=log, frame=camera_frame)
     gap_ns = int(round(max_gap_s * 1e9))
     tracked = [(head.at(int(v.key), gap_ns), carrier.at(int(v.key), gap_ns)) for v in views]
     poses, camera_entry, _ = board_poses(views, board_spec, intrinsics=intr, model=model,

@@ -89,7 +89,8 @@ def print_rig(summary: dict) -> None:
     con.print(f"frames: {', '.join(summary['frames'])}")
     con.print(f"static transforms: {', '.join(summary['transforms']) or 'none'}")
     for name, c in summary["calibrations"].items():
-        con.print(f"calibration {name}: {c['path']} ({'present' if c['present'] else 'not yet made'})")
+        made_by = f"; made by gazerig calibrate {c['procedure']} LOG --rig RIG" if c.get("procedure") else ""
+        con.print(f"calibration {name}: {c['path']} ({'present' if c['present'] else 'not yet made'}{made_by})")
 
 
 def print_discovery(found) -> None:

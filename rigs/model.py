@@ -16,9 +16,15 @@ file. Layout::
     transforms:                      # static transforms T_<to>_<from>
       - {to: world, from: kinect, translation_m: [0, 1.2, 0], rotation_xyzw: [0, 0, 0, 1]}
     calibrations:                    # calibration files whose transforms join the graph
-      T_slam_glasses: calib/slam_glasses.yaml
+      T_kinect_optitrack: calib/kinect_optitrack.yaml
+      T_slam_cam_scene_cam:          # or: the file and how gazerig calibrate makes it
+        file: calib/slam_cam_scene_cam.yaml
+        procedure: extrinsics        # gazerig calibrate extrinsics LOG --rig RIG
+        options: {topics: [/slam/image, /glasses/scene], board: "chessboard:9x6:0.06"}
 
 A calibration file holds ``transforms:`` in the same form, plus whatever its procedure records.
+A calibration's ``procedure`` and ``options`` are the defaults ``gazerig calibrate PROCEDURE LOG
+--rig RIG`` runs with (options by their command-line names, ``-`` as ``_``); it writes ``file``.
 """
 
 from __future__ import annotations
@@ -38,6 +44,19 @@ _TOP_KEYS = {"rig", "description", "paper", "devices", "frames", "transforms", "
 _DEVICE_KEYS = {"driver", "simulate", "settings", "sim_settings", "description"}
 RESERVED_NAMES = {"clock", "status", "log", "tf", "clock_refit"}  # topics the session and estimators write
 _TRANSFORM_KEYS = {"to", "from", "translation_m", "rotation_xyzw", "rotation_euler_deg", "matrix", "note"}
+_CALIBRATION_KEYS = {"file", "procedure", "options", "description"}
+PROCEDURES = ("intrinsics", "extrinsics", "tracker", "eyeball", "imu-camera")  # the gazerig calibrate commands
+
+
+@dataclass(frozen=True)
+class CalibrationProcedure:
+    """How a rig's calibration file is made: ``gazerig calibrate <procedure>`` with these option defaults."""
+
+    name: str
+    file: Path
+    procedure: str
+    options: dict[str, Any]
+    description: str = ""
 
 
 @dataclass
@@ -62,6 +81,7 @@ class Rig:
     paper: str = ""
     declared_frames: list[str] = field(default_factory=list)
     registry: DriverRegistry | None = None  # drivers.registry.DRIVERS unless a test injects one
+    procedures: dict[str, CalibrationProcedure] = field(default_factory=dict)  # by calibration name
 
     @property
     def frame_names(self) -> list[str]:
@@ -71,6 +91,25 @@ class Rig:
 
     def missing_calibrations(self) -> dict[str, Path]:
         return {name: p for name, p in self.calibrations.items() if not p.is_file()}
+
+    def procedure(self, procedure: str, name: str = "") -> CalibrationProcedure:
+        """The calibration ``gazerig calibrate <procedure>`` makes for this rig (``name`` when several do)."""
+        made = {n: p for n, p in self.procedures.items() if p.procedure == procedure}
+        if name:
+            if name not in self.procedures:
+                raise RigError(f"{self.path}: no calibration {name!r}; it has {', '.join(self.calibrations) or 'none'}")
+            if self.procedures[name].procedure != procedure:
+                raise RigError(f"{self.path}: calibrations.{name} is made by 'gazerig calibrate "
+                               f"{self.procedures[name].procedure}', not {procedure!r}")
+            return self.procedures[name]
+        if len(made) == 1:
+            return next(iter(made.values()))
+        if not made:
+            raise RigError(f"{self.path}: no calibration of this rig is made by 'gazerig calibrate {procedure}' "
+                           f"(its calibrations name a procedure: {', '.join(f'{n}: {p.procedure}' for n, p in self.procedures.items()) or 'none'}); "
+                           f"give the options on the command line instead")
+        raise RigError(f"{self.path}: calibrations {', '.join(made)} are all made by 'gazerig calibrate {procedure}'; "
+                       f"choose one with --calibration NAME")
 
     def build_devices(self, *, simulate: bool = False, clock: HostClock | None = None,
                       only: list[str] | None = None) -> list[Device]:
@@ -190,10 +229,11 @@ def parse_rig(doc: Any, path: Path, text: str = "", *, registry: DriverRegistry 
             raise RigError(f"{key}.simulate: expected true or false, got {raw['simulate']!r}")
         devices[dev_name] = DeviceSpec(dev_name, raw["driver"], raw.get("simulate", False), raw.get("settings") or {},
                                        raw.get("sim_settings") or {}, raw.get("description", ""))
-    calibrations = _calibrations(doc.get("calibrations") or {}, path)
+    procedures = _calibrations(doc.get("calibrations") or {}, path)
+    calibrations = {n: p.file for n, p in procedures.items()}
     graph = _frame_graph(doc, path, calibrations)
     rig = Rig(name, path, text, doc.get("description", ""), devices, graph, calibrations, doc.get("paper", ""),
-              _declared_frames(doc, path), registry)
+              _declared_frames(doc, path), registry, {n: p for n, p in procedures.items() if p.procedure})
     # Check every setting now, not mid-session: the twin's always, the real driver's where it exists.
     for dev in rig.devices.values():
         rig._device_settings(dev.name, simulate=True)
@@ -208,14 +248,30 @@ def _no_unknown(mapping: dict, allowed: set[str], where: str, what: str) -> None
         raise RigError(f"{where}: unknown {what} {', '.join(map(repr, unknown))}; allowed: {', '.join(sorted(allowed))}")
 
 
-def _calibrations(raw: Any, path: Path) -> dict[str, Path]:
+def _calibrations(raw: Any, path: Path) -> dict[str, CalibrationProcedure]:
+    """Each calibration: a file path, or ``{file, procedure, options}`` (``procedure`` "" when only a file)."""
     if not isinstance(raw, dict):
         raise RigError(f"{path}: 'calibrations' maps names to calibration file paths")
     out = {}
-    for name, rel in raw.items():
-        if not isinstance(rel, str):
-            raise RigError(f"{path}: calibrations.{name}: expected a file path, got {rel!r}")
-        out[name] = (path.parent / rel).resolve()
+    for name, entry in raw.items():
+        where = f"{path}: calibrations.{name}"
+        if isinstance(entry, str):
+            entry = {"file": entry}
+        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
+            raise RigError(f"{where}: expected a file path, or a mapping with 'file' (and 'procedure', 'options'), "
+                           f"got {entry!r}")
+        _no_unknown(entry, _CALIBRATION_KEYS, where, "key")
+        procedure, options = entry.get("procedure", ""), entry.get("options") or {}
+        if procedure and procedure not in PROCEDURES:
+            raise RigError(f"{where}.procedure: {procedure!r} is not a gazerig calibrate command; one of "
+                           f"{', '.join(PROCEDURES)}")
+        if not isinstance(options, dict) or not all(isinstance(k, str) for k in options):
+            raise RigError(f"{where}.options: expected a mapping of option names to values")
+        if options and not procedure:
+            raise RigError(f"{where}: options without a procedure; add 'procedure: <one of {', '.join(PROCEDURES)}>'")
+        out[name] = CalibrationProcedure(name, (path.parent / entry["file"]).resolve(), procedure,
+                                         {k.replace("-", "_"): v for k, v in options.items()},
+                                         str(entry.get("description", "")))
     return out
 
 
@@ -275,5 +331,7 @@ def rig_summary(rig: Rig) -> dict[str, Any]:
                     for n, d in rig.devices.items()},
         "frames": rig.frame_names,
         "transforms": [f"T_{to}_{frm}" for to, frm, _ in rig.frames.edges()],
-        "calibrations": {n: {"path": str(p), "present": p.is_file()} for n, p in rig.calibrations.items()},
+        "calibrations": {n: {"path": str(p), "present": p.is_file(),
+                             "procedure": rig.procedures[n].procedure if n in rig.procedures else ""}
+                         for n, p in rig.calibrations.items()},
     }

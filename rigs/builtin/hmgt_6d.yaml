@@ -26,8 +26,24 @@ devices:
     driver: robot_arm
     description: robot arm holding the calibration target
     sim_settings: {scenario: hmgt_6d}
-frames: [ndi, tracker0, tracker1, scene_cam, eye_cam_left, eye_cam_right, robot_base]
+frames: [ndi, tracker0, tracker1, board, scene_cam, eye_cam_left, eye_cam_right, robot_base]
 calibrations:
-  T_tracker0_scene_cam: calibration/hmgt_6d/T_tracker0_scene_cam.yaml
-  eyeball_centres: calibration/hmgt_6d/eyeball_centres.yaml
+  T_board_tracker1:
+    file: calibration/hmgt_6d/T_board_tracker1.yaml
+    description: where Tracker-1 sits on the chessboard (from the board's drawing or a pointer probe)
+  T_tracker0_scene_cam:
+    file: calibration/hmgt_6d/T_tracker0_scene_cam.yaml
+    procedure: tracker
+    description: seed-3 Eqs. 4-8, the head turned in front of the tracked chessboard
+    options:
+      camera_topic: /scene/image
+      head_tracker: /trackers/tracker0
+      board_tracker: /trackers/tracker1
+      board_in_tracker: calibration/hmgt_6d/T_board_tracker1.yaml
+      board: "chessboard:9x6:0.03"
+  eyeball_centres:
+    file: calibration/hmgt_6d/eyeball_centres.yaml
+    procedure: eyeball
+    description: seed-3 Sec. 2.3, each eye aligned through the pinhole with the gaze target
+    options: {trackers: /trackers, head: tracker0, pinhole: pinhole, gaze_point: gaze_point, eyes: "left,right"}
   gaze_polynomial: calibration/hmgt_6d/gaze_polynomial.yaml

@@ -20,11 +20,32 @@ devices:
     driver: optitrack
     description: head rigid body at 240 Hz, frame 'optitrack'
     settings: {server: "127.0.0.1"}
-frames: [world, kinect, slam_cam, glasses, optitrack, head]
+frames: [world, kinect, slam_cam, scene_cam, glasses, optitrack, head]
 transforms:
   - {to: world, from: kinect, translation_m: [0, 0, 0], rotation_xyzw: [0, 0, 0, 1],
      note: "the world frame is the static Kinect's, as in the paper"}
+  - {to: glasses, from: scene_cam, translation_m: [0, 0, 0], rotation_xyzw: [0, 0, 1, 0],
+     note: "the glasses' frame (x left, y up, z ahead) sits at the scene camera (OpenCV axes): a half turn about z"}
 calibrations:
-  T_slam_cam_glasses: calibration/slam3d/T_slam_cam_glasses.yaml
+  T_slam_cam_scene_cam:
+    file: calibration/slam3d/T_slam_cam_scene_cam.yaml
+    procedure: extrinsics
+    description: >
+      the scene camera in the SLAM camera, which with T_glasses_scene_cam gives T_s_e (seed-1 Eq. 2): a chessboard held still in 10+ poses, seen at
+      once by the SLAM fisheye and the glasses' scene camera, each with its factory intrinsics
+    options:
+      topics: [/slam/image, /glasses/scene]
+      names: [slam_cam, scene_cam]
+      model: [kannala_brandt, plumb_bob]
+      intrinsics: log
+      board: "chessboard:9x6:0.06"
+  slam_camera_imu:
+    file: calibration/slam3d/slam_camera_imu.yaml
+    procedure: imu-camera
+    description: the fisheye camera's rotation and time offset to its IMU, waving the rig in front of a still board
+    options:
+      imu_topic: /slam/imu
+      camera_topic: /slam/image
+      intrinsics: log
+      board: "chessboard:9x6:0.06"
   T_kinect_optitrack: calibration/slam3d/T_kinect_optitrack.yaml
-  slam_camera_imu: calibration/slam3d/slam_camera_imu.yaml

@@ -131,7 +131,7 @@ def test_rigs_show_names_devices_and_transforms(capsys):
     for device in ("glasses", "slam", "kinect", "optitrack"):
         assert device in out
     assert "tobii_glasses2" in out and "T_world_kinect" in out
-    assert "T_slam_cam_glasses" in out  # the calibration it waits for
+    assert "T_slam_cam_scene_cam" in out and "calibrate extrinsics" in out  # the calibration it waits for
 
 
 def test_rigs_show_yaml_round_trips(capsys, tmp_path):
@@ -141,8 +141,9 @@ def test_rigs_show_yaml_round_trips(capsys, tmp_path):
     copy.write_text(out, encoding="utf-8")
     original, loaded = load_rig("slam3d"), load_rig(copy)
     assert loaded.devices == original.devices
-    assert [(a, b) for a, b, _ in loaded.frames.edges()] == [("world", "kinect")]
+    assert [(a, b) for a, b, _ in loaded.frames.edges()] == [("world", "kinect"), ("glasses", "scene_cam")]
     assert set(loaded.calibrations) == set(original.calibrations)
+    assert {n: p.options for n, p in loaded.procedures.items()} == {n: p.options for n, p in original.procedures.items()}
 
 
 def test_rigs_drivers_lists_the_registry(capsys, pending_driver):
