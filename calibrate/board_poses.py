@@ -20,7 +20,7 @@ import numpy as np
 
 from acquire.errors import CalibrationError, ConfigError
 from acquire.frames import make_transform
-from calibrate.boards import BoardSpec, detect_board
+from calibrate.boards import BoardSpec, detect_boards
 from calibrate.files import read_calibration
 from calibrate.intrinsics import MODELS
 
@@ -140,7 +140,10 @@ def board_poses(views, board: BoardSpec, *, intrinsics: CameraIntrinsics | None,
     from calibrate.intrinsics import calibrate_intrinsics
 
     wanted = [True] * len(views) if wanted is None or intrinsics is None else list(wanted)
-    detections = [detect_board(v.image, board)[0] if w else None for v, w in zip(views, wanted)]
+    searched = [i for i, w in enumerate(wanted) if w]
+    detections: list = [None] * len(views)
+    for i, (d, _) in zip(searched, detect_boards([views[i].image for i in searched], board)):
+        detections[i] = d
     out: list[tuple[np.ndarray | None, str, float]] = [(None, "no board detected", float("nan"))] * len(views)
     if intrinsics is None:
         cal = calibrate_intrinsics(detections, model)

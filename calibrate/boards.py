@@ -15,10 +15,13 @@ the ids are OpenCV's ChArUco corner ids, which follow the same rule over the
 ``(COLS - 1) x (ROWS - 1)`` inner corners. This is ``drivers.sim.render.Chessboard``'s frame: the square diagonally outside
 corner 0 is black, which fixes the order of a chessboard whose ``cols + rows`` is odd (9 x 6).
 
-Detection: chessboards with ``cv2.findChessboardCornersSB`` (``CALIB_CB_ACCURACY``), then
-refined with ``cv2.cornerSubPix`` in a window scaled to the corner spacing: on OpenCV's 13 sample
-views (``left*.jpg``) the SB corners alone calibrate to 0.234 px RMS with ``cy`` 0.7 px off the
-sample's classic-detector result; refined they give 0.193 px and agree with it to 0.1 px. ChArUco
+Detection: chessboards with ``cv2.findChessboardCornersSB``, then refined with
+``cv2.cornerSubPix`` in a window scaled to the corner spacing: on OpenCV's 13 sample views
+(``left*.jpg``) the SB corners alone calibrate to 0.234 px RMS with ``cy`` 0.7 px off the sample's
+classic-detector result; refined they give 0.195 px and agree with it to 0.1 px. SB's own
+``CALIB_CB_ACCURACY`` refinement makes no difference after cornerSubPix (the same 0.195 px and
+intrinsics to 0.01 px) and triples the time (0.12 s against 0.04 s a 640x480 image), so it is
+left off; :func:`detect_boards` runs many images on a thread per core. ChArUco
 boards with ``cv2.aruco.CharucoDetector`` (OpenCV >= 4.7 API), which interpolates and sub-pixel
 refines the chessboard corners between the markers it finds. A 3-channel image is taken as RGB
 (the project's ``PixelEncoding.RGB8``), a 4-channel one as RGBA.
@@ -33,7 +36,7 @@ import numpy as np
 
 from acquire.errors import ConfigError
 
-__all__ = ["BoardSpec", "BoardDetection", "parse_board", "detect_board"]
+__all__ = ["BoardSpec", "BoardDetection", "parse_board", "detect_board", "detect_boards"]
 
 _SIZE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
 #: cornerSubPix stopping rule, (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40 steps, 1e-3 px)
@@ -223,7 +226,7 @@ def _black_first(grey: np.ndarray, corners: np.ndarray, grid: tuple[int, int]) -
 def _detect_chessboard(grey: np.ndarray, board: BoardSpec, refine: bool):
     import cv2
 
-    found, corners = cv2.findChessboardCornersSB(grey, board.corner_grid, flags=cv2.CALIB_CB_ACCURACY)
+    found, corners = cv2.findChessboardCornersSB(grey, board.corner_grid, flags=0)
     if not found or corners is None:
         found, corners = cv2.findChessboardCornersSB(
             grey, board.corner_grid, flags=cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE)
@@ -273,3 +276,22 @@ def detect_board(image, board: BoardSpec | str, *, refine: bool = True,
         return None, ids
     detection = BoardDetection(points, board.object_points(ids), ids, size)
     return detection, f"found {len(ids)} of {board.n_corners} corners"
+
+
+def detect_boards(images, board: BoardSpec | str, *, refine: bool = True, min_corners: int = 6,
+                  workers: int | None = None) -> list[tuple[BoardDetection | None, str]]:
+    """:func:`detect_board` on every image, in order, on ``workers`` threads (default: one per core).
+
+    OpenCV's detectors release the GIL, so a thread per core divides the time of a calibration
+    recording's hundreds of images by the number of cores.
+    """
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    board = parse_board(board) if isinstance(board, str) else board
+    images = list(images)
+    workers = max(1, min(workers or os.cpu_count() or 1, len(images)))
+    if workers == 1:
+        return [detect_board(image, board, refine=refine, min_corners=min_corners) for image in images]
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(lambda image: detect_board(image, board, refine=refine, min_corners=min_corners), images))

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from acquire.errors import ConfigError
-from calibrate.boards import BoardSpec, detect_board, parse_board
+from calibrate.boards import BoardSpec, detect_boards, parse_board
 from calibrate.files import calibration_document, write_calibration
 from calibrate.intrinsics import MODELS, IntrinsicCalibration, calibrate_intrinsics
 from calibrate.report import Report, coverage_image
@@ -23,7 +23,7 @@ def calibrate_views(views: list[View], board: BoardSpec | str, model: str) -> tu
     if model not in MODELS:
         raise ConfigError(f"model {model!r}: one of {', '.join(MODELS)}")
     board = parse_board(board) if isinstance(board, str) else board
-    detections = [detect_board(view.image, board)[0] for view in views]
+    detections = [d for d, _ in detect_boards([view.image for view in views], board)]
     return calibrate_intrinsics(detections, model), detections
 
 

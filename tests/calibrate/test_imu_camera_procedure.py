@@ -79,3 +79,46 @@ def test_degenerate_logs_are_one_line_errors(tmp_path, capsys):
     assert main([*args, "--poses", "/slam/imu"]) == 2
     assert "not TrackedPose or FrameTransform" in capsys.readouterr().err
     assert not (tmp_path / "x.yaml").exists()
+
+
+SLAM3D_IMU_CAMERA = """\
+scenario: slam3d_imu_camera_fast
+base: slam3d_imu_camera
+description: the camera-IMU recording, 12 s with the camera at 20 Hz, for a fast test
+duration_s: 12
+parameters:
+  camera_rate_hz: 20.0
+"""
+
+
+@pytest.mark.slow
+def test_the_slam3d_rigs_procedure_from_board_images(tmp_path, capsys):
+    """The rig waved before a still board (drivers.sim.slam3d_imu_camera): the fisheye's board poses by
+    PnP with its logged factory intrinsics, against the gyro; --rig supplies every option."""
+    import json
+
+    from acquire.log_reader import LogReader
+    from drivers.sim.catalog import simulate_session
+    from rigs.model import load_rig
+
+    (tmp_path / "scenario.yaml").write_text(SLAM3D_IMU_CAMERA, encoding="utf-8")
+    log = tmp_path / "imu_camera.mcap"
+    simulate_session(str(tmp_path / "scenario.yaml"), log, seed=1)
+    with LogReader(log) as reader:
+        truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
+    assert main(["rigs", "show", "slam3d", "--yaml"]) == 0
+    rig_file = tmp_path / "my_slam3d.yaml"
+    rig_file.write_text(capsys.readouterr().out, encoding="utf-8")
+    assert main(["calibrate", "imu-camera", str(log), "--rig", str(rig_file)]) == 0
+    assert "the rig's calibration slam_camera_imu" in capsys.readouterr().out
+    doc = read_calibration(tmp_path / "calibration" / "slam3d" / "slam_camera_imu.yaml")
+    values, unc = doc["values"], doc["uncertainties"]
+    assert doc["inputs"]["camera_topic"] == "/slam/image" and doc["inputs"]["intrinsics"] == "log"
+    assert values["t_offset_s"] == pytest.approx(truth["t_offset_s"], abs=4 * unc["t_offset_s"])
+    assert unc["t_offset_s"] < 1e-3  # a millisecond from 12 s of head turns at 20 Hz
+    (entry,) = doc["transforms"]
+    assert (entry["to"], entry["from"]) == ("slam_imu", "slam_cam")
+    R_imu_cam = Rotation.from_matrix(np.linalg.inv(np.array(truth["mounting"]["T_slam_cam_slam_imu"]))[:3, :3])
+    error_deg = rotation_error_deg(Rotation.from_quat(entry["rotation_xyzw"]).as_matrix(), R_imu_cam)
+    assert error_deg < 4 * unc["rotation_deg"] and unc["rotation_deg"] < 0.3
+    assert "slam_camera_imu" not in load_rig(rig_file).missing_calibrations()
