@@ -1,4 +1,4 @@
-"""gazerig calibrate extrinsics on the SLAM 3D gaze rig's calibration views, from the rig's own procedure.
+"""gazerig calibrate extrinsics: OpenCV's real stereo pairs, and the SLAM 3D gaze rig's calibration views by its procedure.
 
 The simulated lab's ``slam3d_calibration`` scenario renders a chessboard (9 x 6, 60 mm) held still
 in 12 poses, seen at once by the SLAM fisheye, the glasses' scene camera and the Kinect, each with
@@ -115,6 +115,33 @@ def test_rig_mistakes_are_one_line_errors(session, tmp_path, capsys):
     assert "no calibration of this rig is made by 'gazerig calibrate eyeball'" in capsys.readouterr().err
     assert main([*args, "--topics", "/slam/image", "/glasses/scene", "--out", str(tmp_path / "x.yaml")]) == 2
     assert "missing --board" in capsys.readouterr().err
+
+
+@pytest.fixture
+def chessboard(shared_data):
+    folder = shared_data / "chessboard"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} is absent")
+    return folder
+
+
+@pytest.mark.external
+def test_the_stereo_extrinsic_is_consistent_across_views(chessboard, tmp_path, capsys):
+    out = tmp_path / "stereo.yaml"
+    assert main(["calibrate", "extrinsics", str(chessboard / "left*.jpg"), str(chessboard / "right*.jpg"),
+                 "--board", "chessboard:9x6:0.025", "--names", "left", "right", "--out", str(out),
+                 "--report", str(tmp_path / "report")]) == 0
+    assert "T_left_right from 13 simultaneous views" in capsys.readouterr().out
+    doc = read_calibration(out)
+    (entry,) = doc["transforms"]
+    assert (entry["to"], entry["from"]) == ("left", "right")
+    # OpenCV's stereo sample: the right camera ~3.33 squares (83 mm) to the left camera's +x, nearly parallel
+    assert entry["translation_m"][0] == pytest.approx(0.0833, abs=0.002)
+    residuals = doc["residuals"]
+    assert doc["inputs"]["simultaneous_views"] == 13
+    assert residuals["rotation_rms_deg"] < 0.5 and residuals["translation_rms_m"] < 0.003  # the spread is reported
+    # the views scatter a few times what the corners predict: the intrinsics, calibrated from the same views, err too
+    assert 1.0 < residuals["scatter_ratio"] < 5.0
 
 
 def _views(times_ms):

@@ -91,21 +91,29 @@ parameters:
 """
 
 
-@pytest.mark.slow
-def test_the_slam3d_rigs_procedure_from_board_images(tmp_path, capsys):
-    """The rig waved before a still board (drivers.sim.slam3d_imu_camera): the fisheye's board poses by
-    PnP with its logged factory intrinsics, against the gyro; --rig supplies every option."""
+@pytest.fixture(scope="module")
+def imu_camera_log(tmp_path_factory):
     import json
 
     from acquire.log_reader import LogReader
     from drivers.sim.catalog import simulate_session
-    from rigs.model import load_rig
 
-    (tmp_path / "scenario.yaml").write_text(SLAM3D_IMU_CAMERA, encoding="utf-8")
-    log = tmp_path / "imu_camera.mcap"
-    simulate_session(str(tmp_path / "scenario.yaml"), log, seed=1)
+    folder = tmp_path_factory.mktemp("slam3d_imu_camera")
+    (folder / "scenario.yaml").write_text(SLAM3D_IMU_CAMERA, encoding="utf-8")
+    log = folder / "imu_camera.mcap"
+    simulate_session(str(folder / "scenario.yaml"), log, seed=1)
     with LogReader(log) as reader:
         truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
+    return log, truth
+
+
+@pytest.mark.slow
+def test_the_slam3d_rigs_procedure_from_board_images(imu_camera_log, tmp_path, capsys):
+    """The rig waved before a still board (drivers.sim.slam3d_imu_camera): the fisheye's board poses by
+    PnP with its logged factory intrinsics, against the gyro; --rig supplies every option."""
+    from rigs.model import load_rig
+
+    log, truth = imu_camera_log
     assert main(["rigs", "show", "slam3d", "--yaml"]) == 0
     rig_file = tmp_path / "my_slam3d.yaml"
     rig_file.write_text(capsys.readouterr().out, encoding="utf-8")
@@ -122,3 +130,19 @@ def test_the_slam3d_rigs_procedure_from_board_images(tmp_path, capsys):
     error_deg = rotation_error_deg(Rotation.from_quat(entry["rotation_xyzw"]).as_matrix(), R_imu_cam)
     assert error_deg < 4 * unc["rotation_deg"] and unc["rotation_deg"] < 0.3
     assert "slam_camera_imu" not in load_rig(rig_file).missing_calibrations()
+
+
+@pytest.mark.slow
+def test_fisheye_intrinsics_from_the_same_recording(imu_camera_log, tmp_path, capsys):
+    """240 views of the board at 0.9 m: Kannala-Brandt intrinsics to a fraction of a pixel of the simulated camera."""
+    from drivers.sim.cameras import KannalaBrandtCamera
+
+    log, _ = imu_camera_log
+    out = tmp_path / "slam_cam.yaml"
+    assert main(["calibrate", "intrinsics", str(log), "--topic", "/slam/image", "--model", "kannala_brandt",
+                 "--board", "chessboard:9x6:0.06", "--camera", "slam_cam", "--out", str(out)]) == 0
+    assert "slam_cam kannala_brandt, 240 views" in capsys.readouterr().out
+    camera, cal = KannalaBrandtCamera(), read_calibration(out)["cameras"]["slam_cam"]
+    K = np.array(cal["K"]).reshape(3, 3)
+    np.testing.assert_allclose([K[0, 0], K[1, 1], K[0, 2], K[1, 2]], [camera.fx, camera.fy, camera.cx, camera.cy],
+                               atol=0.5)
