@@ -31,6 +31,15 @@ How alignments are found (a rule from the data, so it works on real logs without
 
 In the simulated lab the alignments found match the ground truth's ``targets`` of the
 ``eyeball_centre`` phase one to one (tests/calibrate/test_eyeball.py).
+
+The eyeball frame (seed-3 Eqs. 18-21, :func:`calibrate.eyeball.eyeball_frame`) comes from the
+head movements in the same log, when there are any: the subject nods (pitch only) and shakes the
+head (yaw only) for a few seconds each. :func:`single_axis_movements` finds the runs of
+Tracker-0 rotation faster than ``min_speed_deg_s`` (swings about one axis joined across their
+turnarounds) whose rotation stays about that axis (:func:`calibrate.eyeball.rotation_axis`, off-axis RMS under
+``max_off_axis`` of the span); an axis within 30 deg of the line between the eyeball centres is
+a pitch axis, one within 30 deg of square to both it and the mean visual axis a yaw axis. Turns
+about two axes at once (the board phase's) are not single-axis and are left out.
 """
 
 from __future__ import annotations
@@ -39,10 +48,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from acquire.errors import CalibrationError, ConfigError
 from acquire.frames import invert_transforms, make_transform, transform_from_pos_quat
-from calibrate.eyeball import LineIntersection, error_region, intersect_lines, max_pair_angle_deg
+from calibrate.eyeball import (EyeballFrame, LineIntersection, RotationAxis, error_region, eyeball_frame,
+                               intersect_lines, max_pair_angle_deg, rotation_axis)
 from calibrate.files import calibration_document, transform_entry, write_calibration
 from calibrate.report import Report
 
@@ -75,6 +86,25 @@ class Alignment:
         return d / np.linalg.norm(d)
 
 
+@dataclass(frozen=True)
+class MovementRule:
+    min_speed_deg_s: float = 10.0  # nodding +-15 deg at 0.5 Hz peaks at 47 deg/s; seated sway stays under 3
+    window_s: float = 0.2
+    merge_s: float = 0.4  # the turnarounds, where the speed passes through zero
+    max_axis_change_deg: float = 20.0  # swings about axes further apart are different movements
+    min_s: float = 1.5
+    min_range_deg: float = 10.0
+    max_off_axis: float = 0.15  # off-axis RMS over the span: nodding alone stays under 0.05
+
+
+@dataclass(frozen=True)
+class HeadMovement:
+    kind: str  # pitch | yaw | other
+    t0_ns: int
+    t1_ns: int
+    axis: RotationAxis  # in the head tracker's frame
+
+
 @dataclass
 class EyeballResult:
     head: str
@@ -82,6 +112,9 @@ class EyeballResult:
     eyes: dict[str, list[int]]  # eye -> indices into alignments
     start_ns: int = 0  # the first head-tracker frame's log time (the report's times count from it)
     centres: dict[str, LineIntersection] = field(default_factory=dict)
+    movements: list[HeadMovement] = field(default_factory=list)
+    frame: EyeballFrame | None = None
+    frame_missing: str = ""  # why there is no eyeball frame
 
 
 def _poses(reader, topic: str) -> tuple[np.ndarray, np.ndarray]:
@@ -188,10 +221,102 @@ def assign_eyes(alignments: list[Alignment], eyes: tuple[str, ...]) -> dict[str,
     return {eyes[0]: list(range(split)), eyes[1]: list(range(split, n))}
 
 
+def _angular_speed_deg_s(t_ns: np.ndarray, T: np.ndarray, window_s: float) -> np.ndarray:
+    """Rotation speed at each frame: the angle between the orientations ``window_s`` apart, over the time."""
+    t = (t_ns - t_ns[0]) / 1e9
+    lo = np.searchsorted(t, t - window_s / 2)
+    hi = np.clip(np.searchsorted(t, t + window_s / 2, side="right") - 1, 0, len(t) - 1)
+    R = Rotation.from_matrix(T[:, :3, :3])
+    angle = np.degrees((R[lo].inv() * R[hi]).magnitude())
+    dt = t[hi] - t[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(dt > 0, angle / dt, 0.0)
+
+
+def single_axis_movements(t_ns: np.ndarray, T_ndi_head: np.ndarray, rule: MovementRule = MovementRule()
+                          ) -> list[tuple[int, int, RotationAxis]]:
+    """``(t0_ns, t1_ns, axis)`` of each run of head rotation about one axis (module docstring).
+
+    The rotation is faster than ``min_speed_deg_s`` between turnarounds; consecutive swings (less
+    than ``merge_s`` apart) join one movement while they turn about the same axis (within
+    ``max_axis_change_deg``), so a nod followed at once by a shake gives two movements.
+    """
+    moving = _angular_speed_deg_s(t_ns, T_ndi_head, rule.window_s) > rule.min_speed_deg_s
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], moving.astype(np.int8), [0]])))
+    R = Rotation.from_matrix(T_ndi_head[:, :3, :3])
+    groups: list[list[int]] = []  # [start, stop, and the first swing's axis index]
+    axis_of_group: list[np.ndarray] = []
+    for start, stop in zip(edges[::2], edges[1::2]):
+        swing = (R[start].inv() * R[stop - 1]).as_rotvec()  # in the head tracker's frame
+        if np.linalg.norm(swing) < 1e-9:
+            continue
+        axis = swing / np.linalg.norm(swing)
+        joins = (groups and (t_ns[start] - t_ns[groups[-1][1] - 1]) / 1e9 < rule.merge_s
+                 and np.degrees(np.arccos(min(1.0, abs(axis @ axis_of_group[-1])))) < rule.max_axis_change_deg)
+        if joins:
+            groups[-1][1] = stop
+        else:
+            groups.append([start, stop])
+            axis_of_group.append(axis)
+    out = []
+    for start, stop in groups:
+        if (t_ns[stop - 1] - t_ns[start]) / 1e9 < rule.min_s:
+            continue
+        try:
+            axis = rotation_axis(T_ndi_head[start:stop], min_range_deg=rule.min_range_deg)
+        except CalibrationError:
+            continue
+        if axis.off_axis_rms_deg <= rule.max_off_axis * axis.range_deg:
+            out.append((int(t_ns[start]), int(t_ns[stop - 1]), axis))
+    return out
+
+
+def _classify(movements, left: np.ndarray, forward: np.ndarray) -> list[HeadMovement]:
+    limit = np.sin(np.radians(30.0))
+    out = []
+    for t0, t1, axis in movements:
+        along_left, along_forward = abs(axis.axis @ left), abs(axis.axis @ forward)
+        kind = "pitch" if along_left > np.cos(np.radians(30.0)) else (
+            "yaw" if along_left < limit and along_forward < limit else "other")
+        out.append(HeadMovement(kind, t0, t1, axis))
+    return out
+
+
+def _mean_axis(movements: list[HeadMovement]) -> np.ndarray:
+    """The movements' axes, signs made to agree, weighted by their spans."""
+    ref = movements[0].axis.axis
+    total = sum(np.sign(m.axis.axis @ ref) * m.axis.range_deg * m.axis.axis for m in movements)
+    return total / np.linalg.norm(total)
+
+
+def _eyeball_frame(result: EyeballResult, tracks, rule: MovementRule) -> None:
+    """The union eyeball frame from the log's nodding and shaking, when both eyes and both movements are there."""
+    if len(result.centres) != 2:
+        result.frame_missing = "the eyeball frame needs both eyes' centres"
+        return
+    (first, c0), (_, c1) = result.centres.items()
+    left = c0.point - c1.point if first == "left" else c1.point - c0.point
+    left /= np.linalg.norm(left)
+    forward = -np.mean([a.direction for a in result.alignments], axis=0)
+    forward /= np.linalg.norm(forward)
+    result.movements = _classify(single_axis_movements(*tracks["head"], rule), left, forward)
+    pitch = [m for m in result.movements if m.kind == "pitch"]
+    yaw = [m for m in result.movements if m.kind == "yaw"]
+    if not (pitch and yaw):
+        result.frame_missing = (f"no {'nodding (pitch only)' if not pitch else 'head shaking (yaw only)'} in the log: "
+                                f"to measure the eyeball frame, nod then shake the head (+-15 deg, a few seconds "
+                                f"each) while fixating a target")
+        return
+    result.frame = eyeball_frame([result.centres["left"].point, result.centres["right"].point], _mean_axis(pitch),
+                                 _mean_axis(yaw), forward, left=left)
+
+
 def eyeball_centres(log: str | Path, *, trackers: str = "/trackers", head: str = "tracker0", pinhole: str = "pinhole",
                     gaze_point: str = "gaze_point", eyes: tuple[str, ...] = ("left", "right"),
-                    rule: AlignmentRule = AlignmentRule()) -> EyeballResult:
-    """Find the alignments in ``log`` and intersect each eye's visual axes (in ``head``'s frame)."""
+                    rule: AlignmentRule = AlignmentRule(), movement_rule: MovementRule = MovementRule()
+                    ) -> EyeballResult:
+    """Find the alignments in ``log``, intersect each eye's visual axes (in ``head``'s frame), and orient
+    the eyeball frame from the log's nodding and shaking (module docstring)."""
     prefix = trackers.rstrip("/")
     topics = {"head": f"{prefix}/{head}", "pinhole": f"{prefix}/{pinhole}", "gaze_point": f"{prefix}/{gaze_point}"}
     if not 1 <= len(eyes) <= 2:
@@ -206,6 +331,7 @@ def eyeball_centres(log: str | Path, *, trackers: str = "/trackers", head: str =
     for eye, idx in result.eyes.items():
         lines = [alignments[i] for i in idx]
         result.centres[eye] = intersect_lines([a.pinhole_m for a in lines], [a.direction for a in lines])
+    _eyeball_frame(result, tracks, movement_rule)
     return result
 
 
@@ -222,8 +348,12 @@ def eyeball(log: str | Path, *, out: str | Path, report_dir: str | Path | None =
         transforms=[transform_entry(head, f"eyeball_{eye}", make_transform(np.eye(3), fit.point),
                                     f"translation only: the {eye} eyeball centre from {len(result.eyes[eye])} "
                                     f"alignments (its rotation is not measured)")
-                    for eye, fit in result.centres.items()],
-        values={"frame": head, "eyeball_centres_m": {eye: fit.point for eye, fit in result.centres.items()}},
+                    for eye, fit in result.centres.items()]
+        + ([transform_entry(head, "eyeballs", result.frame.T_head_eyeball,
+                            "the union eyeball frame (seed-3 Eqs. 18-21): origin between the centres, x the pitch "
+                            "axis to the left, y the yaw axis up, z ahead")] if result.frame else []),
+        values={"frame": head, "eyeball_centres_m": {eye: fit.point for eye, fit in result.centres.items()},
+                "eyeball_frame": _frame_values(result)},
         uncertainties={"eyeball_centres_m": {eye: fit.sd_m for eye, fit in result.centres.items()},
                        "covariance_m2": {eye: fit.covariance for eye, fit in result.centres.items()}},
         residuals={eye: {"rms_m": fit.rms_m, "line_sd_m": fit.line_sd_m, "spread_deg": fit.spread_deg,
@@ -237,6 +367,15 @@ def eyeball(log: str | Path, *, out: str | Path, report_dir: str | Path | None =
     return result
 
 
+def _frame_values(result: EyeballResult) -> dict:
+    movements = [{"kind": m.kind, "t0_s": (m.t0_ns - result.start_ns) / 1e9, "t1_s": (m.t1_ns - result.start_ns) / 1e9,
+                  "axis": m.axis.axis, "range_deg": m.axis.range_deg, "off_axis_rms_deg": m.axis.off_axis_rms_deg}
+                 for m in result.movements]
+    if result.frame is None:
+        return {"measured": False, "why": result.frame_missing, "movements": movements}
+    return {"measured": True, "pitch_yaw_angle_deg": result.frame.axes_angle_deg, "movements": movements}
+
+
 def _report(result: EyeballResult, labels: dict[int, str], hole_diameter_m: float) -> Report:
     report = Report(f"Eyeball centres in the {result.head} frame")
     report.text(f"{len(result.alignments)} pinhole alignments found in the log, "
@@ -244,6 +383,15 @@ def _report(result: EyeballResult, labels: dict[int, str], hole_diameter_m: floa
     report.table(["eye", "x mm", "y mm", "z mm", "sd x", "sd y", "sd z", "line RMS mm", "axes spread deg"],
                  [[eye, *(fit.point * 1e3).tolist(), *(fit.sd_m * 1e3).tolist(), fit.rms_m * 1e3, fit.spread_deg]
                   for eye, fit in result.centres.items()])
+    if result.frame is not None:
+        report.text(f"Eyeball frame from {len(result.movements)} single-axis head movements; the fitted pitch and "
+                    f"yaw axes are {result.frame.axes_angle_deg:.2f} deg apart (90 when square).\n")
+    else:
+        report.text(f"No eyeball frame: {result.frame_missing}.\n")
+    if result.movements:
+        report.table(["head movement", "t0 s", "t1 s", "span deg", "off-axis RMS deg"],
+                     [[m.kind, (m.t0_ns - result.start_ns) / 1e9, (m.t1_ns - result.start_ns) / 1e9,
+                       m.axis.range_deg, m.axis.off_axis_rms_deg] for m in result.movements])
     report.text(f"Alignment times count from the first {result.head} frame.\n")
     report.table(["alignment", "t0 s", "t1 s", "frames", "residual mm", "pinhole spread mm"],
                  [[labels[x.index], (x.t0_ns - result.start_ns) / 1e9, (x.t1_ns - result.start_ns) / 1e9, x.frames,

@@ -263,4 +263,9 @@ def eyeball(log, **_) -> None:
         sx, sy, sz = (fit.sd_m * 1000).tolist()
         click.echo(f"  {eye} eyeball centre in {head}: ({x:.2f}, {y:.2f}, {z:.2f}) mm, sd ({sx:.2f}, {sy:.2f}, "
                    f"{sz:.2f}) mm, {len(result.eyes[eye])} lines, residual RMS {fit.rms_m * 1000:.2f} mm")
+    if result.frame is not None:
+        click.echo(f"  eyeball frame T_{head}_eyeballs from {len(result.movements)} head movements (pitch and yaw axes "
+                   f"{result.frame.axes_angle_deg:.2f} deg apart)")
+    else:
+        click.echo(f"  no eyeball frame: {result.frame_missing}")
     _wrote(p)

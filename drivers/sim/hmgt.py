@@ -8,6 +8,8 @@ The paper's protocol ("Calibration of head-mounted gaze trackers with 6D tracker
    the chessboard carrying Tracker-1 from many poses; ``/scene/image`` exists only in this phase.
 2. ``eyeball_centre`` -- for each eye in turn the robot puts the target at several positions and the
    subject lines the tracked pinhole tool up with it along that eye's visual axis.
+   ``head_axes`` -- still fixating the last of those targets, the subject nods (pitch only), then
+   shakes the head (yaw only): the rotation axes orient the eyeball frame (seed-3 Eqs. 18-21).
 3. ``calibration`` -- the robot moves the target (minimum-jerk moves) through a yaw/pitch grid,
    uniform in visual angle about straight ahead; the subject saccades to and fixates each point.
 4. ``reseat``, ``recalibration``, ``test`` -- the headset is taken off and put back: a drawn
@@ -59,9 +61,9 @@ NDI_BODIES = ("tracker0", "tracker1", "pinhole", "gaze_point")
 _LIFT_HEAD_M = np.array([0.0, 0.12, 0.03])  # how far the headset is off the head mid-reseat (chosen)
 _LID_GREY, _OFF_HEAD_GREY = 150.0, 60.0  # a closed lid (the renderer's skin grey); no eye in view
 # every float parameter is finite and > 0, but these may be 0
-_MAY_BE_ZERO = ("sway_m", "sway_deg", "board_yaw_deg", "board_pitch_deg", "pinhole_alignment_sd_m", "saccade_latency_s",
-                "slippage_translation_sd_m", "slippage_rotation_sd_deg", "pupil_noise_px", "eye_image_noise_sd",
-                "blink_rate_per_min", "ndi_noise_m", "ndi_noise_deg", "robot_noise_m")
+_MAY_BE_ZERO = ("head_axes_s", "sway_m", "sway_deg", "board_yaw_deg", "board_pitch_deg", "pinhole_alignment_sd_m",
+                "saccade_latency_s", "slippage_translation_sd_m", "slippage_rotation_sd_deg", "pupil_noise_px",
+                "eye_image_noise_sd", "blink_rate_per_min", "ndi_noise_m", "ndi_noise_deg", "robot_noise_m")
 
 
 def _rot(x_hint, z) -> np.ndarray:
@@ -140,6 +142,11 @@ class HmgtScenario(Scenario):
     pinhole_distance_m: float = 0.3
     pinhole_alignment_sd_m: float = 0.0003  # per axis across the visual axis: ~0.06 deg at 0.3 m (chosen)
     align_s: float = 1.2
+    # the eyeball frame's head movements (seed-3 Eqs. 18-21): nodding (pitch only), then shaking (yaw only),
+    # each for half of head_axes_s while fixating the last alignment target; 0 leaves them out
+    head_axes_s: float = 8.0
+    head_axes_deg: float = 15.0
+    head_axes_hz: float = 0.5
     calibration_yaw_deg: tuple[float, ...] = (-20.0, 0.0, 20.0)
     calibration_pitch_deg: tuple[float, ...] = (20.0, 0.0, -20.0)
     target_distance_m: float = 0.8
@@ -285,6 +292,10 @@ class _World:
                     direction_head(yaw, pitch), sc.align_s, eye=side, angles_deg=(yaw, pitch),
                     offset_m=tuple(sc.pinhole_alignment_sd_m * rng.standard_normal(2)))
         phases.append(("eyeball_centre", sc.board_s, t))
+        self.head_axes = (t, t + sc.head_axes_s)
+        if sc.head_axes_s > 0:
+            phases.append(("head_axes", t, t + sc.head_axes_s))
+            t += sc.head_axes_s
         grid = [(yaw, pitch) for row, pitch in enumerate(sc.calibration_pitch_deg)  # serpentine rows
                 for yaw in (sc.calibration_yaw_deg if row % 2 == 0 else sc.calibration_yaw_deg[::-1])]
         for phase, points in (("calibration", grid), ("reseat", ()), ("recalibration", (sc.recalibration_point_deg,)),
@@ -307,7 +318,27 @@ class _World:
         T = np.empty((len(t), 4, 4))
         T[board] = self.head[0].transforms_world_head(t[board])
         T[~board] = self.head[1].transforms_world_head(t[~board] - self.sc.board_s)
+        self._nod_and_shake(t, T)
         return T
+
+    def _nod_and_shake(self, t: np.ndarray, T_world_head: np.ndarray) -> None:
+        """In the ``head_axes`` phase, turn the swaying head about its own ``x`` (nodding) for the first half and
+        its ``y`` (shaking) for the second, by ``head_axes_deg sin(2 pi f tau)`` faded in and out over 0.5 s,
+        with a 1 s pause between."""
+        a, b = self.head_axes
+        if b <= a:
+            return
+        sc, mid, pause = self.sc, (a + b) / 2, min(0.5, (b - a) / 8)
+        for axis, (s, e) in ((0, (a, mid - pause)), (1, (mid + pause, b))):
+            k = np.flatnonzero((t >= s) & (t < e))
+            if not len(k):
+                continue
+            tau = t[k] - s
+            fade = minimum_jerk(np.clip(tau / 0.5, 0.0, 1.0)) * minimum_jerk(np.clip((e - t[k]) / 0.5, 0.0, 1.0))
+            angle = np.radians(sc.head_axes_deg) * fade * np.sin(2 * np.pi * sc.head_axes_hz * tau)
+            rotvec = np.zeros((len(k), 3))
+            rotvec[:, axis] = angle
+            T_world_head[k, :3, :3] = T_world_head[k, :3, :3] @ Rotation.from_rotvec(rotvec).as_matrix()
 
     def T_head_headset(self, t: np.ndarray) -> np.ndarray:
         """Identity before the reseat, ``T_slip`` after; in between lifted off the head (minimum jerk)."""
@@ -468,6 +499,12 @@ class _World:
                              "K": sc.scene_camera().K.tolist()},
             "board": asdict(sc.board()),
             "phases": [{"name": n, "t0_s": a, "t1_s": b} for n, a, b in self.phases],
+            "head_axes": {"nod_s": [self.head_axes[0], sum(self.head_axes) / 2],
+                          "shake_s": [sum(self.head_axes) / 2, self.head_axes[1]],
+                          "pitch_axis_tracker0": T_tracker0_head[:3, 0].tolist(),
+                          "yaw_axis_tracker0": T_tracker0_head[:3, 1].tolist(),
+                          "T_tracker0_eyeballs": make_transform(T_tracker0_head[:3, :3], transform_points(
+                              T_tracker0_head, self.centres_head).mean(axis=0)).tolist()},
             "protocol_end_s": self.protocol_end_s,
             "fixations": self.fixations.to_json(),
             "targets": [self._step_json(s) for s in self.steps if s.fixate_s < self.duration_s],

@@ -217,7 +217,8 @@ def session(tmp_path_factory):
     folder = tmp_path_factory.mktemp("eyeball")
     (folder / "fast.yaml").write_text(FAST)
     log = folder / "session.mcap"
-    simulate_session(str(folder / "fast.yaml"), log, seed=3, duration_s=18.0)  # 1 s board + 8 alignments of 2 s
+    # 1 s board + 8 alignments of 2 s + 8 s of nodding and shaking (the eyeball frame's head movements)
+    simulate_session(str(folder / "fast.yaml"), log, seed=3, duration_s=26.0)
     with LogReader(log) as reader:
         truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
         start_ns = next(reader.messages(["/trackers/tracker0"])).log_time_ns  # session time 0
@@ -247,6 +248,19 @@ def test_gazerig_calibrate_eyeball_finds_the_centres_from_the_ndi_poses(session)
     assert (folder / "report" / "report.md").read_text().count("|") > 20
     assert (folder / "report" / "line_residuals.png").exists()
 
+    # the eyeball frame from the nodding and shaking: the head frame (x left, y up, z ahead) at the eyes
+    frame = doc["values"]["eyeball_frame"]
+    assert frame["measured"] and [m["kind"] for m in frame["movements"]] == ["pitch", "yaw"]
+    nod, shake = truth["head_axes"]["nod_s"], truth["head_axes"]["shake_s"]
+    for movement, (t0, t1) in zip(frame["movements"], (nod, shake)):
+        assert t0 <= movement["t0_s"] < movement["t1_s"] <= t1 and movement["range_deg"] > 25
+    T_true = np.array(truth["head_axes"]["T_tracker0_eyeballs"])
+    R_found = Rotation.from_quat(entries["eyeballs"]["rotation_xyzw"]).as_matrix()
+    # each axis is fitted to ~0.2 deg across its ~30 deg span (NDI noise, the seated sway across it)
+    assert np.degrees(Rotation.from_matrix(R_found @ T_true[:3, :3].T).magnitude()) < 1.0
+    np.testing.assert_allclose(entries["eyeballs"]["translation_m"], T_true[:3, 3], atol=0.002)
+    assert "2 single-axis head movements" in (folder / "report" / "report.md").read_text()
+
     # the alignments found are the ground truth's, one to one, inside each target's fixation window
     result = eyeball_centres(log)
     targets = [t for t in truth["targets"] if t["phase"] == "eyeball_centre"]
@@ -269,3 +283,18 @@ def test_a_log_without_enough_alignments_is_one_clear_line(session, tmp_path, ca
     assert main(["calibrate", "eyeball", str(log), "--out", str(tmp_path / "e.yaml"), "--head", "nope"]) == 2
     assert "/trackers/nope" in capsys.readouterr().err
     assert not (tmp_path / "e.yaml").exists()
+
+
+def test_without_the_head_movements_the_centres_come_without_a_frame(session, tmp_path, capsys):
+    from calibrate.files import read_calibration
+    from drivers.sim.catalog import simulate_session
+    from rigs.cli import main
+
+    folder, _, _, _ = session
+    log = tmp_path / "no_nodding.mcap"
+    simulate_session(str(folder / "fast.yaml"), log, seed=3, duration_s=17.0)  # ends with the alignments
+    assert main(["calibrate", "eyeball", str(log), "--out", str(tmp_path / "e.yaml")]) == 0
+    assert "no eyeball frame: no nodding (pitch only) in the log" in capsys.readouterr().out
+    doc = read_calibration(tmp_path / "e.yaml")
+    assert doc["values"]["eyeball_frame"]["measured"] is False and "nod then shake" in doc["values"]["eyeball_frame"]["why"]
+    assert "eyeballs" not in {e["from"] for e in doc["transforms"]}

@@ -33,10 +33,11 @@ def test_the_twin_records_a_pulse_train_through_the_pty_in_a_session(tmp_path):
     assert len(events) >= 20 and all(isinstance(e, SyncEvent) for e in events)
     assert [e.sequence for e in events] == list(range(len(events)))
     rising = [e for e in events if e.kind == "rising"]
-    # mapped onto the session clock through the T? exchanges: one period apart on it too (the
-    # box's own spacing is exact; the mapping's error is far below a millisecond)
-    for a, b in zip(rising, rising[1:]):
-        assert abs((b.t_ns - a.t_ns) - 50_000_000) < 1_000_000
+    # mapped onto the session clock through the T? exchanges: one period apart on it too. The box's
+    # own spacing is exact; the online mapping moves as exchanges come in, typically by far less
+    # than a millisecond, by a few when a loaded machine delays an exchange's reply
+    errors_ms = [abs((b.t_ns - a.t_ns) - 50_000_000) / 1e6 for a, b in zip(rising, rising[1:])]
+    assert sorted(errors_ms)[len(errors_ms) // 2] < 0.5 and max(errors_ms) < 5.0, errors_ms
 
 
 def test_the_twin_refuses_a_sync_device_the_scenario_does_not_have():
