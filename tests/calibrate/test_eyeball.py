@@ -298,3 +298,20 @@ def test_without_the_head_movements_the_centres_come_without_a_frame(session, tm
     doc = read_calibration(tmp_path / "e.yaml")
     assert doc["values"]["eyeball_frame"]["measured"] is False and "nod then shake" in doc["values"]["eyeball_frame"]["why"]
     assert "eyeballs" not in {e["from"] for e in doc["transforms"]}
+
+
+def test_the_hmgt_rigs_procedure_writes_the_centres_and_the_frame_into_its_graph(session, tmp_path, capsys):
+    from rigs.cli import main
+    from rigs.model import load_rig
+
+    _, log, truth, _ = session
+    assert main(["rigs", "show", "hmgt_6d", "--yaml"]) == 0
+    rig_file = tmp_path / "my_hmgt.yaml"
+    rig_file.write_text(capsys.readouterr().out, encoding="utf-8")
+    assert main(["calibrate", "eyeball", str(log), "--rig", str(rig_file)]) == 0
+    assert "the rig's calibration eyeball_centres" in capsys.readouterr().out
+    rig = load_rig(rig_file)
+    T = rig.frames.get("tracker0", "eyeballs")
+    np.testing.assert_allclose(T[:3, 3], np.array(truth["head_axes"]["T_tracker0_eyeballs"])[:3, 3], atol=0.002)
+    np.testing.assert_allclose(rig.frames.get("tracker0", "eyeball_left")[:3, 3], truth["eyeball_centres_tracker0"][0],
+                               atol=0.002)

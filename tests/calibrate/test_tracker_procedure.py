@@ -165,3 +165,28 @@ def test_no_usable_views_and_bad_options_are_one_line_errors(session, tmp_path, 
     assert main([*args[:-2], "--hand-eye", "--out", str(tmp_path / "T.yaml"), "--board-tracker",
                  "/trackers/nothing"]) == 2
     assert "no topic '/trackers/nothing'" in capsys.readouterr().err
+
+
+def test_the_hmgt_rigs_procedure_runs_with_its_board_on_tracker_calibration(session, tmp_path, capsys):
+    from rigs.model import load_rig
+
+    assert main(["rigs", "show", "hmgt_6d", "--yaml"]) == 0
+    rig_file = tmp_path / "my_hmgt.yaml"
+    rig_file.write_text(capsys.readouterr().out, encoding="utf-8")
+    args = ["calibrate", "tracker", str(session["log"]), "--rig", str(rig_file), "--intrinsics", "log"]
+    assert main(args) == 2  # the board-on-tracker calibration the rig's procedure reads is not made yet
+    err = capsys.readouterr().err
+    assert "options.board_in_tracker" in err and "T_board_tracker1.yaml" in err
+    (tmp_path / "calibration" / "hmgt_6d").mkdir(parents=True)
+    (tmp_path / "calibration" / "hmgt_6d" / "T_board_tracker1.yaml").write_text(
+        session["board_file"].read_text(encoding="utf-8"), encoding="utf-8")
+    assert main(args) == 0
+    assert "the rig's calibration T_tracker0_scene_cam" in capsys.readouterr().out
+    rig = load_rig(rig_file)
+    e_m, e_deg = errors(read_calibration(tmp_path / "calibration" / "hmgt_6d" / "T_tracker0_scene_cam.yaml"),
+                        session["truth"])
+    assert e_m < 0.002 and e_deg < 0.1
+    # both calibrations joined the rig's frame graph; the two trackers move, so nothing static links them
+    assert rig.frames.path("tracker0", "scene_cam") == ["tracker0", "scene_cam"]
+    assert rig.frames.path("board", "tracker1") == ["board", "tracker1"]
+    assert set(rig.missing_calibrations()) == {"eyeball_centres", "gaze_polynomial"}
