@@ -1,0 +1,78 @@
+"""Trajectory error against ground truth: absolute trajectory error after a rigid (or similarity) alignment.
+
+The ATE of Sturm et al. 2012 (TUM RGB-D benchmark) as evo computes it: the estimate's positions are
+aligned to the ground truth's at the same times by the least-squares rigid transform (Umeyama
+1991; with ``with_scale`` also a scale), and the error is the RMS of the aligned positions'
+distances. Ground truth is interpolated linearly to the estimate's times; estimate times outside
+the ground truth's span are dropped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from acquire.errors import EstimatorError
+
+__all__ = ["Alignment", "umeyama", "TrajectoryError", "absolute_trajectory_error"]
+
+
+@dataclass(frozen=True)
+class Alignment:
+    R: np.ndarray  # (3, 3)
+    t: np.ndarray  # (3,)
+    scale: float
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        return self.scale * np.asarray(points, float) @ self.R.T + self.t
+
+
+def umeyama(source: np.ndarray, target: np.ndarray, *, with_scale: bool = False) -> Alignment:
+    """The ``(R, t, s)`` minimising ``sum |target_i - (s R source_i + t)|^2`` (Umeyama 1991, Eqs. 40-42)."""
+    src, dst = np.asarray(source, float), np.asarray(target, float)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or len(src) < 3:
+        raise EstimatorError(f"alignment needs two (N >= 3, 3) point sets, got {src.shape} and {dst.shape}")
+    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    a, b = src - mu_s, dst - mu_d
+    U, d, Vt = np.linalg.svd(b.T @ a / len(src))
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1.0
+    R = U @ S @ Vt
+    scale = float(np.trace(np.diag(d) @ S) / (a ** 2).sum(axis=1).mean()) if with_scale else 1.0
+    return Alignment(R, mu_d - scale * R @ mu_s, scale)
+
+
+@dataclass(frozen=True)
+class TrajectoryError:
+    t_ns: np.ndarray  # (N,) the compared times
+    errors_m: np.ndarray  # (N,) aligned position errors
+    alignment: Alignment
+
+    @property
+    def rmse_m(self) -> float:
+        return float(np.sqrt(np.mean(self.errors_m ** 2)))
+
+    @property
+    def mean_m(self) -> float:
+        return float(self.errors_m.mean())
+
+    @property
+    def max_m(self) -> float:
+        return float(self.errors_m.max())
+
+
+def absolute_trajectory_error(t_est_ns, p_est, t_gt_ns, p_gt, *, with_scale: bool = False) -> TrajectoryError:
+    """ATE of positions ``p_est`` (N, 3) at ``t_est_ns`` against ``p_gt`` at ``t_gt_ns`` (module docstring)."""
+    t_est, t_gt = np.asarray(t_est_ns, np.int64), np.asarray(t_gt_ns, np.int64)
+    p_est, p_gt = np.asarray(p_est, float), np.asarray(p_gt, float)
+    keep = (t_est >= t_gt[0]) & (t_est <= t_gt[-1])
+    if keep.sum() < 3:
+        raise EstimatorError(f"{int(keep.sum())} estimate times fall inside the ground truth's span; need 3")
+    rel = (t_gt - t_gt[0]).astype(float)
+    at = (t_est[keep] - t_gt[0]).astype(float)
+    gt = np.column_stack([np.interp(at, rel, p_gt[:, i]) for i in range(3)])
+    alignment = umeyama(p_est[keep], gt, with_scale=with_scale)
+    errors = np.linalg.norm(alignment.apply(p_est[keep]) - gt, axis=1)
+    return TrajectoryError(t_est[keep], errors, alignment)

@@ -1,0 +1,241 @@
+"""The VIO smoother on GTSAM: IMU preintegration between keyframes, smart projection factors on the features.
+
+State per keyframe ``k``: the IMU's pose ``x_k = T_world_imu`` (``gtsam.Pose3``), its velocity in
+the world ``v_k`` and the IMU biases ``b_k``. Factors:
+
+- the start's priors: the static start's tilt and gyro bias (:func:`estimate.vio.imu.static_start`),
+  position zero, velocity zero;
+- one ``CombinedImuFactor`` between consecutive keyframes (Forster et al. 2017 preintegration, the
+  biases' random walk inside the factor), from ``PreintegratedCombinedMeasurements``;
+- a zero-velocity prior on a keyframe when the rig was still since the last: the features did not
+  move (median displacement under ``still_disparity_px``) and the IMU interval's mean rate and
+  specific force are those of rest (the IMU alone cannot tell rest from a steady hover or walk);
+- per feature track one ``SmartProjectionPoseFactorCal3_S2`` on the keyframes that saw it, with
+  ``body_P_sensor = T_imu_cam`` and a unit calibration (the front end gives undistorted normalised
+  coordinates), isotropic noise ``pixel_sd_px / focal_px``, degenerate tracks (no parallax yet)
+  zeroed, reprojections beyond ``outlier_px`` rejected by GTSAM's dynamic outlier threshold. A
+  track seen again gets a new factor with all its observations that *replaces* the old one in
+  the solver (``removeFactorIndices``), never a modified factor already in it (GTSAM caches
+  linearisations per factor).
+
+The solver is ISAM2 (Kaess et al. 2012); each keyframe is one update. A track enters once it has
+``min_observations`` keyframes.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from acquire.errors import EstimatorError
+from estimate.vio.imu import ImuNoise, preintegration_params
+from estimate.vio.inputs import FeatureFrame
+
+__all__ = ["BackendSettings", "VioState", "VioBackend"]
+
+
+@dataclass(frozen=True)
+class BackendSettings:
+    pixel_sd_px: float = 1.0
+    outlier_px: float = 6.0
+    min_observations: int = 3
+    max_track_keyframes: int = 40  # a track's factor spans at most this many keyframes, then a new one starts
+    landmark_distance_threshold_m: float = 30.0
+    prior_position_sd_m: float = 1e-3
+    prior_rotation_sd_rad: float = 1e-3
+    prior_velocity_sd_m_s: float = 1e-2
+    prior_gyro_bias_sd_rad_s: float = 5e-3
+    prior_accel_bias_sd_m_s2: float = 0.1
+    zero_velocity_sd_m_s: float = 5e-3
+    still_disparity_px: float = 0.3
+    still_gyro_rad_s: float = 0.02  # the interval's mean bias-corrected rate
+    still_accel_m_s2: float = 0.15  # the interval's mean specific force's norm from gravity
+    relinearize_threshold: float = 0.05
+
+
+@dataclass(frozen=True)
+class VioState:
+    t_ns: int
+    T_world_imu: np.ndarray  # (4, 4)
+    velocity_world_m_s: np.ndarray  # (3,)
+    gyro_bias_rad_s: np.ndarray  # (3,)
+    accel_bias_m_s2: np.ndarray  # (3,)
+    tracks: int  # feature tracks with a factor in the solver
+    still: bool  # the interval before this keyframe was still (a zero-velocity prior went in)
+
+
+def _keys(k: int) -> tuple[int, int, int]:
+    import gtsam
+
+    return gtsam.symbol("x", k), gtsam.symbol("v", k), gtsam.symbol("b", k)
+
+
+class VioBackend:
+    """Feed ``add_imu`` with every IMU sample in time order and ``add_frame`` with each feature frame."""
+
+    def __init__(self, T_imu_cam: np.ndarray, focal_px: float, *, noise: ImuNoise = ImuNoise(),
+                 settings: BackendSettings = BackendSettings()) -> None:
+        import gtsam
+
+        self.settings, self.noise = settings, noise
+        self._gtsam = gtsam
+        self._T_imu_cam = gtsam.Pose3(np.asarray(T_imu_cam, dtype=float))
+        self._K = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)
+        self._pixel_noise = gtsam.noiseModel.Isotropic.Sigma(2, settings.pixel_sd_px / focal_px)
+        self._smart_params = gtsam.SmartProjectionParams(gtsam.LinearizationMode.HESSIAN,
+                                                         gtsam.DegeneracyMode.ZERO_ON_DEGENERACY)
+        # GTSAM's triangulation calls a track degenerate below this DLT singular value; its default 1 is
+        # for pixel measurements, and normalised ones are 1 / focal smaller
+        self._smart_params.setRankTolerance(1.0 / focal_px)
+        self._smart_params.setLandmarkDistanceThreshold(settings.landmark_distance_threshold_m)
+        self._smart_params.setDynamicOutlierRejectionThreshold(settings.outlier_px / focal_px)
+        isam_params = gtsam.ISAM2Params()
+        isam_params.setRelinearizeThreshold(settings.relinearize_threshold)
+        isam_params.relinearizeSkip = 1
+        self._isam = gtsam.ISAM2(isam_params)
+        self._pim_params = preintegration_params(noise)
+        self._pim = None
+        self._imu: deque = deque()
+        self._hold: tuple[np.ndarray, np.ndarray] | None = None
+        self._t_integrated = 0
+        self._interval = []  # (gyro, accel) of the samples integrated since the last keyframe
+        self._previous: dict[int, np.ndarray] = {}  # the last frame's features, by track id
+        self._focal_px = float(focal_px)
+        self._k = -1
+        self._t_key = 0
+        self._key_times: list[int] = []
+        self._tracks: dict[int, list[tuple[int, np.ndarray]]] = {}
+        self._slots: dict[int, int] = {}  # track id -> its smart factor's index in the solver
+        self._state = None  # (NavState, bias) of the last keyframe
+
+    # --- the start -------------------------------------------------------------------------
+
+    def start(self, t_ns: int, R_world_imu: np.ndarray, gyro_bias_rad_s) -> None:
+        """Anchor keyframe 0 at ``t_ns``: position zero, at rest, tilted by ``R_world_imu`` (yaw as given)."""
+        gtsam, s = self._gtsam, self.settings
+        x, v, b = _keys(0)
+        pose = gtsam.Pose3(gtsam.Rot3(np.asarray(R_world_imu, float)), np.zeros(3))
+        bias = gtsam.imuBias.ConstantBias(np.zeros(3), np.asarray(gyro_bias_rad_s, float))
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        graph.add(gtsam.PriorFactorPose3(x, pose, gtsam.noiseModel.Diagonal.Sigmas(
+            np.r_[np.full(3, s.prior_rotation_sd_rad), np.full(3, s.prior_position_sd_m)])))
+        graph.add(gtsam.PriorFactorVector(v, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, s.prior_velocity_sd_m_s)))
+        graph.add(gtsam.PriorFactorConstantBias(b, bias, gtsam.noiseModel.Diagonal.Sigmas(
+            np.r_[np.full(3, s.prior_accel_bias_sd_m_s2), np.full(3, s.prior_gyro_bias_sd_rad_s)])))
+        values.insert(x, pose)
+        values.insert(v, np.zeros(3))
+        values.insert(b, bias)
+        self._isam.update(graph, values)
+        self._k, self._t_key = 0, int(t_ns)
+        self._key_times = [int(t_ns)]
+        self._t_integrated = int(t_ns)
+        self._state = (gtsam.NavState(pose, np.zeros(3)), bias)
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
+        self._interval = []
+
+    # --- IMU -------------------------------------------------------------------------------
+
+    def add_imu(self, t_ns: int, gyro_rad_s, accel_m_s2) -> None:
+        self._imu.append((int(t_ns), np.asarray(gyro_rad_s, float), np.asarray(accel_m_s2, float)))
+
+    def _integrate_to(self, t_end_ns: int) -> None:
+        """Preintegrate the buffered samples up to ``t_end_ns``, each held until the next (zero-order hold)."""
+        bias = self._state[1]
+        while self._imu and self._imu[0][0] <= t_end_ns:
+            t, gyro, accel = self._imu.popleft()
+            if t <= self._t_integrated:
+                self._hold = (gyro, accel)  # before the start, or a repeat: it only sets the held value
+                continue
+            if self._hold is not None:
+                self._step(self._hold, (t - self._t_integrated) * 1e-9, bias)
+            self._hold, self._t_integrated = (gyro, accel), t
+        if self._hold is not None and t_end_ns > self._t_integrated:
+            self._step(self._hold, (t_end_ns - self._t_integrated) * 1e-9, bias)
+            self._t_integrated = t_end_ns
+
+    def _step(self, sample, dt_s: float, bias) -> None:
+        gyro, accel = sample
+        self._pim.integrateMeasurement(accel, gyro, dt_s)
+        self._interval.append(sample)
+
+    def _still(self, frame: FeatureFrame) -> bool:
+        """The rig rested since the last keyframe: neither the features nor the IMU moved (module docstring)."""
+        s, bias = self.settings, self._state[1]
+        common = [(self._previous[i], xy) for i, xy in zip(frame.ids.tolist(), frame.xy_norm) if i in self._previous]
+        if len(common) < 5 or not self._interval:
+            return False
+        disparity_px = float(np.median([np.linalg.norm(a - b) for a, b in common])) * self._focal_px
+        gyro = np.mean([g for g, _ in self._interval], axis=0) - bias.gyroscope()
+        accel = np.linalg.norm(np.mean([a for _, a in self._interval], axis=0))
+        return (disparity_px < s.still_disparity_px and np.linalg.norm(gyro) < s.still_gyro_rad_s
+                and abs(accel - self.noise.gravity_m_s2) < s.still_accel_m_s2)
+
+    # --- keyframes ---------------------------------------------------------------------------
+
+    def add_frame(self, frame: FeatureFrame) -> VioState:
+        """Make ``frame`` a keyframe: its IMU factor, its features' smart factors, one solver update."""
+        gtsam, s = self._gtsam, self.settings
+        if self._state is None:
+            raise EstimatorError("the VIO back end has not started: call start() first (the static start)")
+        if frame.t_ns <= self._t_key:
+            raise EstimatorError(f"feature frame at {frame.t_ns} ns is not after the last keyframe ({self._t_key} ns)")
+        self._integrate_to(frame.t_ns)
+        k = self._k + 1
+        x0, v0, b0 = _keys(k - 1)
+        x1, v1, b1 = _keys(k)
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        graph.add(gtsam.CombinedImuFactor(x0, v0, x1, v1, b0, b1, self._pim))
+        nav, bias = self._state
+        predicted = self._pim.predict(nav, bias)
+        values.insert(x1, predicted.pose())
+        values.insert(v1, predicted.velocity())
+        values.insert(b1, bias)
+        still = bool(self._still(frame))
+        if still:
+            graph.add(gtsam.PriorFactorVector(v1, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
+                3, s.zero_velocity_sd_m_s)))
+        replaced, added = self._feature_factors(frame, k, graph)
+        result = self._isam.update(graph, values, replaced)
+        new_slots = list(result.getNewFactorsIndices())[graph.size() - len(added):]
+        for track, slot in zip(added, new_slots):
+            self._slots[track] = slot
+        estimate = self._isam.calculateEstimate()
+        pose, velocity, bias = estimate.atPose3(x1), estimate.atVector(v1), estimate.atConstantBias(b1)
+        self._state = (gtsam.NavState(pose, velocity), bias)
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
+        self._k, self._t_key, self._interval = k, frame.t_ns, []
+        self._key_times.append(int(frame.t_ns))
+        self._previous = dict(zip(frame.ids.tolist(), frame.xy_norm))
+        return VioState(frame.t_ns, pose.matrix(), np.asarray(velocity, float), bias.gyroscope(),
+                        bias.accelerometer(), len(self._slots), still)
+
+    def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(t_ns (K,), T_world_imu (K, 4, 4))`` of every keyframe, as the solver now estimates them."""
+        estimate = self._isam.calculateEstimate()
+        poses = [estimate.atPose3(_keys(k)[0]).matrix() for k in range(len(self._key_times))]
+        return np.asarray(self._key_times, np.int64), np.stack(poses)
+
+    def _feature_factors(self, frame: FeatureFrame, k: int, graph) -> tuple[list[int], list[int]]:
+        """Add each grown track's new smart factor to ``graph``; the solver slots they replace, and their ids."""
+        replaced, added = [], []
+        for track, xy in zip(frame.ids.tolist(), frame.xy_norm):
+            observations = self._tracks.setdefault(track, [])
+            if len(observations) == self.settings.max_track_keyframes:
+                # the full segment's factor stays in the solver as it is; the track goes on in a new one
+                # (no observation in both: none counts twice)
+                self._slots.pop(track, None)
+                observations.clear()
+            observations.append((k, xy))
+            if len(observations) < self.settings.min_observations:
+                continue
+            factor = self._gtsam.SmartProjectionPoseFactorCal3_S2(self._pixel_noise, self._K, self._T_imu_cam,
+                                                                   self._smart_params)
+            for key_index, point in observations:
+                factor.add(np.asarray(point, float), _keys(key_index)[0])
+            graph.add(factor)
+            added.append(track)
+            if track in self._slots:
+                replaced.append(self._slots.pop(track))
+        return replaced, added

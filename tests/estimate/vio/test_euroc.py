@@ -1,0 +1,75 @@
+"""The VIO back end on real data: the first 30 s of EuRoC V1_01_easy, as GTSAM's wheel ships them.
+
+``gtsam/Data/eqvio_processed_30s.csv`` holds the ADIS16448 IMU at 200 Hz and cam0's feature tracks
+at 20 Hz (undistorted, normalised; ~22 per frame); ``../shared/data/euroc`` holds the sequence's
+ground truth (the IMU body in the Vicon frame). The MAV rests for ~5 s, then flies; the estimate
+starts still (no ground truth used) and is compared to the truth by the ATE after a rigid
+alignment. Published RMS ATE on the whole sequence (144 s): VINS-Mono 0.047 m, ORB-SLAM3
+mono-inertial 0.043 m; this is its first 30 s only, so the figure to beat is a loose one.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from estimate.trajectory_error import absolute_trajectory_error
+from estimate.vio.backend import VioBackend
+from estimate.vio.imu import static_start
+from estimate.vio.inputs import read_eqvio_csv
+
+
+def eqvio_path():
+    import gtsam
+
+    return os.path.join(os.path.dirname(gtsam.__file__), "Data", "eqvio_processed_30s.csv")
+
+
+@pytest.fixture(scope="module")
+def inputs():
+    return read_eqvio_csv(eqvio_path())
+
+
+def test_the_shipped_excerpt_reads_as_vio_inputs(inputs):
+    assert len(inputs.t_imu_ns) == 6001 and len(inputs.frames) == 601
+    assert inputs.t_imu_ns[0] == 1_403_715_273_262_143_100 and inputs.focal_px == pytest.approx(458.654)
+    assert np.allclose(inputs.T_imu_cam[:3, 3], [-0.0216401454975, -0.064676986768, 0.00981073058949])
+    # EuRoC's T_BS: the camera's x is the IMU's y, its y the IMU's -x (a quarter turn about z)
+    assert np.allclose(inputs.T_imu_cam[:3, :2], [[0.0149, -0.9999], [0.9996, 0.0150], [-0.0258, 0.0038]], atol=1e-3)
+    assert 20 < np.mean([len(f.ids) for f in inputs.frames]) < 25
+
+
+@pytest.fixture
+def truth(shared_data):
+    path = shared_data / "euroc" / "V1_01_easy_groundtruth.csv"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    return np.loadtxt(path, delimiter=",", comments="#")
+
+
+@pytest.mark.external
+def test_vio_beats_the_published_figures_on_the_excerpt(inputs, truth):
+    start = static_start(inputs.t_imu_ns, inputs.gyro_rad_s, inputs.accel_m_s2)
+    # the gyro bias of the still start is the ground truth's (Vicon-fitted) one
+    assert np.allclose(start.gyro_bias_rad_s, truth[0, 11:14], atol=2e-3)
+    backend = VioBackend(inputs.T_imu_cam, inputs.focal_px)
+    backend.start(start.t_ns, start.R_world_imu, start.gyro_bias_rad_s)
+    states, i = [], 0
+    for frame in inputs.frames:
+        if frame.t_ns <= start.t_ns:
+            continue
+        while i < len(inputs.t_imu_ns) and inputs.t_imu_ns[i] <= frame.t_ns:
+            backend.add_imu(inputs.t_imu_ns[i], inputs.gyro_rad_s[i], inputs.accel_m_s2[i])
+            i += 1
+        states.append(backend.add_frame(frame))
+    assert len(states) == 561 and sum(s.still for s in states) > 30  # most of the rest before take-off is seen still
+    t_gt, p_gt = truth[:, 0].astype(np.int64), truth[:, 1:4]
+    online = absolute_trajectory_error([s.t_ns for s in states], [s.T_world_imu[:3, 3] for s in states], t_gt, p_gt)
+    t_key, T_key = backend.smoothed_trajectory()
+    smoothed = absolute_trajectory_error(t_key, T_key[:, :3, 3], t_gt, p_gt)
+    print(f"EuRoC V1_01 first 30 s: RMS ATE online {online.rmse_m:.3f} m (max {online.max_m:.3f}), "
+          f"smoothed {smoothed.rmse_m:.3f} m")
+    assert online.rmse_m < 0.047 and smoothed.rmse_m < 0.047
+    assert np.allclose(states[-1].gyro_bias_rad_s, truth[np.searchsorted(t_gt, states[-1].t_ns), 11:14], atol=3e-3)
