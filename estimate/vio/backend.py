@@ -18,8 +18,13 @@ the world ``v_k`` and the IMU biases ``b_k``. Factors:
   the solver (``removeFactorIndices``), never a modified factor already in it (GTSAM caches
   linearisations per factor).
 
-The solver is ISAM2 (Kaess et al. 2012); each keyframe is one update. A track enters once it has
-``min_observations`` keyframes.
+The solver is ISAM2 (Kaess et al. 2012), inside GTSAM's ``IncrementalFixedLagSmoother`` when
+``window_s`` is set: keyframes older than the window are marginalised (their information stays as
+a linear prior on the rest), so the cost per keyframe stays bounded however long the recording.
+Each keyframe is one update. A track enters once it has ``min_observations`` keyframes; its
+factor spans at most ``max_track_keyframes`` keyframes and half the window, then stays in the
+solver as it is while the track goes on in a new factor (no observation in both, so none counts
+twice). A factor that is replaced therefore never touches a marginalised keyframe.
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ class BackendSettings:
     still_gyro_rad_s: float = 0.02  # the interval's mean bias-corrected rate
     still_accel_m_s2: float = 0.15  # the interval's mean specific force's norm from gravity
     relinearize_threshold: float = 0.05
+    window_s: float | None = 4.0  # the fixed-lag smoother's window; None keeps every keyframe (plain ISAM2)
 
 
 @dataclass(frozen=True)
@@ -94,7 +100,11 @@ class VioBackend:
         isam_params = gtsam.ISAM2Params()
         isam_params.setRelinearizeThreshold(settings.relinearize_threshold)
         isam_params.relinearizeSkip = 1
-        self._isam = gtsam.ISAM2(isam_params)
+        if settings.window_s is None:
+            self._isam = gtsam.ISAM2(isam_params)
+        else:
+            self._isam = gtsam.IncrementalFixedLagSmoother(settings.window_s, isam_params)
+        self._poses: dict[int, np.ndarray] = {}  # every keyframe's latest estimate (kept once marginalised)
         self._pim_params = preintegration_params(noise)
         self._pim = None
         self._imu: deque = deque()
@@ -127,7 +137,7 @@ class VioBackend:
         values.insert(x, pose)
         values.insert(v, np.zeros(3))
         values.insert(b, bias)
-        self._isam.update(graph, values)
+        self._solve(graph, values, [], {x: t_ns, v: t_ns, b: t_ns})
         self._k, self._t_key = 0, int(t_ns)
         self._key_times = [int(t_ns)]
         self._t_integrated = int(t_ns)
@@ -197,12 +207,15 @@ class VioBackend:
             graph.add(gtsam.PriorFactorVector(v1, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
                 3, s.zero_velocity_sd_m_s)))
         replaced, added = self._feature_factors(frame, k, graph)
-        result = self._isam.update(graph, values, replaced)
-        new_slots = list(result.getNewFactorsIndices())[graph.size() - len(added):]
-        for track, slot in zip(added, new_slots):
+        new_slots = self._solve(graph, values, replaced, {x1: frame.t_ns, v1: frame.t_ns, b1: frame.t_ns})
+        for track, slot in zip(added, new_slots[graph.size() - len(added):]):
             self._slots[track] = slot
         estimate = self._isam.calculateEstimate()
         pose, velocity, bias = estimate.atPose3(x1), estimate.atVector(v1), estimate.atConstantBias(b1)
+        for key_index in range(max(0, k - self._window_keys()), k + 1):
+            x = _keys(key_index)[0]
+            if estimate.exists(x):
+                self._poses[key_index] = estimate.atPose3(x).matrix()
         self._state = (gtsam.NavState(pose, velocity), bias)
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._k, self._t_key, self._interval = k, frame.t_ns, []
@@ -211,18 +224,49 @@ class VioBackend:
         return VioState(frame.t_ns, pose.matrix(), np.asarray(velocity, float), bias.gyroscope(),
                         bias.accelerometer(), len(self._slots), still)
 
-    def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(t_ns (K,), T_world_imu (K, 4, 4))`` of every keyframe, as the solver now estimates them."""
+    def _solve(self, graph, values, replaced: list[int], times: dict[int, int]) -> list[int]:
+        """One solver update; the slots of the new factors, in ``graph``'s order."""
+        if self.settings.window_s is None:
+            return list(self._isam.update(graph, values, replaced).getNewFactorsIndices())
+        self._isam.update(graph, values, {key: t * 1e-9 for key, t in times.items()}, replaced)
+        return list(self._isam.getISAM2Result().getNewFactorsIndices())
+
+    def _window_keys(self) -> int:
+        """How many of the latest keyframes may still be in the solver (all, without a window)."""
+        if self.settings.window_s is None or len(self._key_times) < 2:
+            return len(self._key_times) + 1
+        t = np.asarray(self._key_times[-50:], np.int64)
+        period_s = float(np.median(np.diff(t))) * 1e-9 if len(t) > 1 else self.settings.window_s
+        return int(self.settings.window_s / max(period_s, 1e-3)) + 2
+
+    @property
+    def keyframes_in_solver(self) -> int:
+        """How many keyframes the solver holds now (bounded by the window, when there is one)."""
         estimate = self._isam.calculateEstimate()
-        poses = [estimate.atPose3(_keys(k)[0]).matrix() for k in range(len(self._key_times))]
-        return np.asarray(self._key_times, np.int64), np.stack(poses)
+        return sum(estimate.exists(_keys(k)[0]) for k in range(len(self._key_times)))
+
+    def _too_old(self, key_index: int, t_ns: int) -> bool:
+        """A factor on this keyframe must not be replaced any more: it nears the window's edge."""
+        window = self.settings.window_s
+        return window is not None and (t_ns - self._key_times[key_index]) * 1e-9 > window / 2
+
+    def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(t_ns (K,), T_world_imu (K, 4, 4))`` of every keyframe: as the solver now estimates those in its
+        window, as it last did those marginalised before."""
+        estimate = self._isam.calculateEstimate()
+        for k in range(len(self._key_times)):
+            x = _keys(k)[0]
+            if estimate.exists(x):
+                self._poses[k] = estimate.atPose3(x).matrix()
+        return np.asarray(self._key_times, np.int64), np.stack([self._poses[k] for k in range(len(self._key_times))])
 
     def _feature_factors(self, frame: FeatureFrame, k: int, graph) -> tuple[list[int], list[int]]:
         """Add each grown track's new smart factor to ``graph``; the solver slots they replace, and their ids."""
         replaced, added = [], []
         for track, xy in zip(frame.ids.tolist(), frame.xy_norm):
             observations = self._tracks.setdefault(track, [])
-            if len(observations) == self.settings.max_track_keyframes:
+            if len(observations) == self.settings.max_track_keyframes or (
+                    observations and self._too_old(observations[0][0], frame.t_ns)):
                 # the full segment's factor stays in the solver as it is; the track goes on in a new one
                 # (no observation in both: none counts twice)
                 self._slots.pop(track, None)
