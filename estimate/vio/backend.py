@@ -4,7 +4,8 @@ State per keyframe ``k``: the IMU's pose ``x_k = T_world_imu`` (``gtsam.Pose3``)
 the world ``v_k`` and the IMU biases ``b_k``. Factors:
 
 - the start's priors: the static start's tilt and gyro bias (:func:`estimate.vio.imu.static_start`),
-  position zero, velocity zero;
+  position zero, velocity zero; or a dynamic start's pose, velocity and gyro bias
+  (:mod:`estimate.vio.initialization`) with looser sigmas;
 - one ``CombinedImuFactor`` between consecutive keyframes (Forster et al. 2017 preintegration, the
   biases' random walk inside the factor), from ``PreintegratedCombinedMeasurements``;
 - a zero-velocity prior on a keyframe when the rig was still since the last: the features did not
@@ -58,7 +59,8 @@ class BackendSettings:
     still_gyro_rad_s: float = 0.02  # the interval's mean bias-corrected rate
     still_accel_m_s2: float = 0.15  # the interval's mean specific force's norm from gravity
     relinearize_threshold: float = 0.05
-    window_s: float | None = 4.0  # the fixed-lag smoother's window; None keeps every keyframe (plain ISAM2)
+    window_s: float | None = 4.0
+    extra_iterations: int = 1  # solver updates without new factors after each keyframe's  # the fixed-lag smoother's window; None keeps every keyframe (plain ISAM2)
 
 
 @dataclass(frozen=True)
@@ -97,13 +99,8 @@ class VioBackend:
         self._smart_params.setRankTolerance(1.0 / focal_px)
         self._smart_params.setLandmarkDistanceThreshold(settings.landmark_distance_threshold_m)
         self._smart_params.setDynamicOutlierRejectionThreshold(settings.outlier_px / focal_px)
-        isam_params = gtsam.ISAM2Params()
-        isam_params.setRelinearizeThreshold(settings.relinearize_threshold)
-        isam_params.relinearizeSkip = 1
-        if settings.window_s is None:
-            self._isam = gtsam.ISAM2(isam_params)
-        else:
-            self._isam = gtsam.IncrementalFixedLagSmoother(settings.window_s, isam_params)
+        self._isam = self._new_solver()
+        self.failures: list[tuple[int, str]] = []  # (t_ns, why) of each solver failure it recovered from
         self._poses: dict[int, np.ndarray] = {}  # every keyframe's latest estimate (kept once marginalised)
         self._pim_params = preintegration_params(noise)
         self._pim = None
@@ -122,26 +119,46 @@ class VioBackend:
 
     # --- the start -------------------------------------------------------------------------
 
-    def start(self, t_ns: int, R_world_imu: np.ndarray, gyro_bias_rad_s) -> None:
-        """Anchor keyframe 0 at ``t_ns``: position zero, at rest, tilted by ``R_world_imu`` (yaw as given)."""
+    def _new_solver(self):
         gtsam, s = self._gtsam, self.settings
-        x, v, b = _keys(0)
-        pose = gtsam.Pose3(gtsam.Rot3(np.asarray(R_world_imu, float)), np.zeros(3))
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(s.relinearize_threshold)
+        params.relinearizeSkip = 1
+        if s.window_s is None:
+            return gtsam.ISAM2(params)
+        return gtsam.IncrementalFixedLagSmoother(s.window_s, params)
+
+    def start(self, t_ns: int, R_world_imu: np.ndarray, gyro_bias_rad_s, *, position_m=(0.0, 0.0, 0.0),
+              velocity_m_s=(0.0, 0.0, 0.0), rotation_sd_rad: float | None = None,
+              velocity_sd_m_s: float | None = None) -> None:
+        """Anchor keyframe 0 at ``t_ns``: by default at the origin and at rest (the static start), tilted by
+        ``R_world_imu``; a dynamic start gives its position, velocity and their looser sigmas."""
+        gtsam, s = self._gtsam, self.settings
+        pose = gtsam.Pose3(gtsam.Rot3(np.asarray(R_world_imu, float)), np.asarray(position_m, float))
         bias = gtsam.imuBias.ConstantBias(np.zeros(3), np.asarray(gyro_bias_rad_s, float))
+        self._k = 0
+        self._key_times = [int(t_ns)]
+        self._t_integrated = int(t_ns)
+        self._anchor(int(t_ns), pose, np.asarray(velocity_m_s, float), bias, rotation_sd_rad or s.prior_rotation_sd_rad,
+                     velocity_sd_m_s or s.prior_velocity_sd_m_s)
+
+    def _anchor(self, t_ns: int, pose, velocity: np.ndarray, bias, rotation_sd_rad: float, velocity_sd_m_s: float):
+        """Priors on keyframe ``self._k``'s state: the start, or the restart after a solver failure."""
+        gtsam, s = self._gtsam, self.settings
+        x, v, b = _keys(self._k)
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         graph.add(gtsam.PriorFactorPose3(x, pose, gtsam.noiseModel.Diagonal.Sigmas(
-            np.r_[np.full(3, s.prior_rotation_sd_rad), np.full(3, s.prior_position_sd_m)])))
-        graph.add(gtsam.PriorFactorVector(v, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, s.prior_velocity_sd_m_s)))
+            np.r_[np.full(3, rotation_sd_rad), np.full(3, s.prior_position_sd_m)])))
+        graph.add(gtsam.PriorFactorVector(v, velocity, gtsam.noiseModel.Isotropic.Sigma(3, velocity_sd_m_s)))
         graph.add(gtsam.PriorFactorConstantBias(b, bias, gtsam.noiseModel.Diagonal.Sigmas(
             np.r_[np.full(3, s.prior_accel_bias_sd_m_s2), np.full(3, s.prior_gyro_bias_sd_rad_s)])))
         values.insert(x, pose)
-        values.insert(v, np.zeros(3))
+        values.insert(v, velocity)
         values.insert(b, bias)
         self._solve(graph, values, [], {x: t_ns, v: t_ns, b: t_ns})
-        self._k, self._t_key = 0, int(t_ns)
-        self._key_times = [int(t_ns)]
-        self._t_integrated = int(t_ns)
-        self._state = (gtsam.NavState(pose, np.zeros(3)), bias)
+        self._t_key = t_ns
+        self._poses[self._k] = pose.matrix()
+        self._state = (gtsam.NavState(pose, velocity), bias)
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._interval = []
 
@@ -207,7 +224,10 @@ class VioBackend:
             graph.add(gtsam.PriorFactorVector(v1, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
                 3, s.zero_velocity_sd_m_s)))
         replaced, added = self._feature_factors(frame, k, graph)
-        new_slots = self._solve(graph, values, replaced, {x1: frame.t_ns, v1: frame.t_ns, b1: frame.t_ns})
+        try:
+            new_slots = self._solve(graph, values, replaced, {x1: frame.t_ns, v1: frame.t_ns, b1: frame.t_ns})
+        except RuntimeError as exc:  # GTSAM's IndeterminantLinearSystemException, among others
+            return self._restart(frame, predicted, bias, still, str(exc).strip().splitlines()[0])
         for track, slot in zip(added, new_slots[graph.size() - len(added):]):
             self._slots[track] = slot
         estimate = self._isam.calculateEstimate()
@@ -227,9 +247,13 @@ class VioBackend:
     def _solve(self, graph, values, replaced: list[int], times: dict[int, int]) -> list[int]:
         """One solver update; the slots of the new factors, in ``graph``'s order."""
         if self.settings.window_s is None:
-            return list(self._isam.update(graph, values, replaced).getNewFactorsIndices())
-        self._isam.update(graph, values, {key: t * 1e-9 for key, t in times.items()}, replaced)
-        return list(self._isam.getISAM2Result().getNewFactorsIndices())
+            slots = list(self._isam.update(graph, values, replaced).getNewFactorsIndices())
+        else:
+            self._isam.update(graph, values, {key: t * 1e-9 for key, t in times.items()}, replaced)
+            slots = list(self._isam.getISAM2Result().getNewFactorsIndices())
+        for _ in range(self.settings.extra_iterations):
+            self._isam.update()
+        return slots
 
     def _window_keys(self) -> int:
         """How many of the latest keyframes may still be in the solver (all, without a window)."""
@@ -238,6 +262,10 @@ class VioBackend:
         t = np.asarray(self._key_times[-50:], np.int64)
         period_s = float(np.median(np.diff(t))) * 1e-9 if len(t) > 1 else self.settings.window_s
         return int(self.settings.window_s / max(period_s, 1e-3)) + 2
+
+    @property
+    def started(self) -> bool:
+        return self._state is not None
 
     @property
     def keyframes_in_solver(self) -> int:
@@ -249,6 +277,24 @@ class VioBackend:
         """A factor on this keyframe must not be replaced any more: it nears the window's edge."""
         window = self.settings.window_s
         return window is not None and (t_ns - self._key_times[key_index]) * 1e-9 > window / 2
+
+    def _restart(self, frame: FeatureFrame, predicted, bias, still: bool, why: str) -> VioState:
+        """After a solver failure: a new solver anchored on the IMU's prediction for this frame, tracks anew.
+
+        What the old solver knew is lost except this state (a looser prior than the start's), so
+        the failure is kept in :attr:`failures` for the estimate's log.
+        """
+        self.failures.append((int(frame.t_ns), why))
+        self._isam = self._new_solver()
+        self._tracks.clear()
+        self._slots.clear()
+        self._k += 1
+        self._key_times.append(int(frame.t_ns))
+        self._anchor(int(frame.t_ns), predicted.pose(), predicted.velocity(), bias, 0.02, 0.2)
+        self._previous = dict(zip(frame.ids.tolist(), frame.xy_norm))
+        pose, velocity = predicted.pose(), predicted.velocity()
+        return VioState(frame.t_ns, pose.matrix(), np.asarray(velocity, float), bias.gyroscope(),
+                        bias.accelerometer(), 0, still)
 
     def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """``(t_ns (K,), T_world_imu (K, 4, 4))`` of every keyframe: as the solver now estimates those in its

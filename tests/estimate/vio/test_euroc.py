@@ -74,3 +74,28 @@ def test_vio_beats_the_published_figures_on_the_excerpt(inputs, truth):
           f"smoothed {smoothed.rmse_m:.3f} m")
     assert online.rmse_m < 0.047 and smoothed.rmse_m < 0.047
     assert np.allclose(states[-1].gyro_bias_rad_s, truth[np.searchsorted(t_gt, states[-1].t_ns), 11:14], atol=3e-3)
+
+
+@pytest.mark.external
+def test_a_start_in_flight_initialises_like_vins_mono(inputs, truth):
+    """From 7.5 s on (the MAV already flying): no static start, VINS-Mono's visual-inertial initialisation."""
+    from estimate.vio.pipeline import VioPipeline
+
+    pipeline = VioPipeline(inputs.T_imu_cam, inputs.focal_px)
+    first = inputs.frames[150]
+    i = int(np.searchsorted(inputs.t_imu_ns, first.t_ns - 100_000_000))
+    states = []
+    for frame in inputs.frames[150:]:
+        while i < len(inputs.t_imu_ns) and inputs.t_imu_ns[i] <= frame.t_ns:
+            pipeline.add_imu(inputs.t_imu_ns[i], inputs.gyro_rad_s[i], inputs.accel_m_s2[i])
+            i += 1
+        if (state := pipeline.add_frame(frame)) is not None:
+            states.append(state)
+    assert pipeline.start_kind == "moving" and len(states) > 300
+    reasons = [what for _, what in pipeline.events]
+    assert any(r.startswith("no static start") for r in reasons) and reasons[-1].startswith("started moving")
+    t_gt, p_gt = truth[:, 0].astype(np.int64), truth[:, 1:4]
+    online = absolute_trajectory_error([s.t_ns for s in states], [s.T_world_imu[:3, 3] for s in states], t_gt, p_gt)
+    print(f"started in flight after {(states[0].t_ns - first.t_ns) * 1e-9:.1f} s: RMS ATE {online.rmse_m:.3f} m, "
+          f"{len(pipeline.backend.failures)} solver restarts")
+    assert online.rmse_m < 0.15

@@ -1,0 +1,298 @@
+"""Starting the VIO without ground truth while the rig moves: visual structure from motion, then its alignment to the IMU.
+
+VINS-Mono's initialisation (Qin, Li & Shen 2018, "VINS-Mono", Sec. V), over a window of
+keyframes:
+
+1. **Visual SfM, up to scale** (Sec. V-A): the first keyframe ``c0`` with enough parallax to the
+   last gives their relative pose (the five-point essential matrix in RANSAC,
+   ``cv2.findEssentialMat`` on normalised coordinates, then ``cv2.recoverPose``); the tracks both
+   see are triangulated, every other keyframe's pose comes from them by PnP, and the tracks the
+   window's first and last keyframes do not share are triangulated from the keyframes that saw
+   them. Poses ``T_c0_ck`` with the translation's scale unknown, refined together by a bundle
+   adjustment on the tracks seen three or more times (GTSAM smart factors, the gauge fixed by
+   ``c0`` and the first-to-last distance).
+2. **Gyroscope bias** (Sec. V-B-1, Eq. 15): the bias that makes the preintegrated rotations agree
+   with the visual ones between consecutive keyframes, ``min sum |Log(dR_k(b_g)^T R_bk_bk+1)|^2``,
+   by Gauss-Newton (two steps; the Jacobian by re-integration with the bias nudged).
+3. **Velocities, gravity and metric scale** (Sec. V-B-2, Eqs. 16-18), linear: with the IMU's
+   positions ``p_bk = s p_ck - R_c0_bk t_bc`` (``t_bc`` the camera's position on the IMU) and
+   GTSAM's preintegrated ``dP_k``, ``dV_k`` (no gravity in them), each consecutive pair gives
+   ``s (p_ck+1 - p_ck) - v_k dt - g dt^2 / 2 = R_c0_bk dP_k + (R_c0_bk+1 - R_c0_bk) t_bc`` and
+   ``v_k+1 - v_k - g dt = R_c0_bk dV_k``, least squares in the velocities ``v_k`` and gravity ``g``
+   (both in ``c0``) and ``s``.
+4. **Gravity refined on its sphere** (Sec. V-B-3): ``g = |g0| g_hat + B w`` with ``B`` a basis of
+   the tangent plane at ``g_hat``, re-solved for ``w`` four times with ``|g|`` held at its known
+   norm.
+
+The result is rotated so gravity points along the world's ``-z`` (yaw zero, as the static start
+does) and moved so the first keyframe's IMU is at the origin. Each check that fails says what the
+recording lacks (parallax, tracks, excitation); the caller tries again on a later window.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from acquire.errors import EstimatorError
+from estimate.vio.imu import ImuNoise
+from estimate.vio.inputs import FeatureFrame
+
+__all__ = ["InitSettings", "Initialization", "initialize"]
+
+
+@dataclass(frozen=True)
+class InitSettings:
+    min_parallax_px: float = 20.0  # mean track displacement between c0 and the last keyframe (VINS-Mono: 30)
+    min_tracks: int = 15
+    ransac_px: float = 1.0
+    min_accel_sd_m_s2: float = 0.15  # excitation: the specific force must vary, or scale is unobservable
+    max_gravity_error_m_s2: float = 1.0  # the linear solve's |g| against the nominal, before refinement
+
+
+@dataclass(frozen=True)
+class Initialization:
+    t_ns: np.ndarray  # (N,) the window's keyframe times
+    T_world_imu: np.ndarray  # (N, 4, 4)
+    velocity_world_m_s: np.ndarray  # (N, 3)
+    gyro_bias_rad_s: np.ndarray  # (3,)
+    scale: float  # metres per SfM unit
+    gravity_norm_before_refinement_m_s2: float
+
+
+def initialize(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_imu_cam: np.ndarray,
+               focal_px: float, *, noise: ImuNoise = ImuNoise(), settings: InitSettings = InitSettings()
+               ) -> Initialization:
+    """The window's states from ``frames`` (normalised coordinates) and the IMU samples over them."""
+    if len(frames) < 4:
+        raise EstimatorError(f"initialisation needs a window of at least 4 keyframes, got {len(frames)}")
+    t_imu = np.asarray(t_imu_ns, np.int64)
+    gyro, accel = np.asarray(gyro_rad_s, float), np.asarray(accel_m_s2, float)
+    inside = (t_imu >= frames[0].t_ns) & (t_imu <= frames[-1].t_ns)
+    if inside.sum() < 10:
+        raise EstimatorError("initialisation: too few IMU samples over the window")
+    if float(np.linalg.norm(accel[inside], axis=1).std()) < settings.min_accel_sd_m_s2:
+        raise EstimatorError("initialisation: the rig hardly accelerated over the window (metric scale is not "
+                             "observable); move it, not only turn it")
+    T_c0_c = _visual_sfm(frames, focal_px, settings)
+    R_bc, t_bc = T_imu_cam[:3, :3], T_imu_cam[:3, 3]
+    R_c0_b = T_c0_c[:, :3, :3] @ R_bc.T
+    pieces = [_imu_between(t_imu, gyro, accel, a.t_ns, b.t_ns) for a, b in zip(frames, frames[1:])]
+    bias = _gyro_bias(pieces, R_c0_b, noise)
+    deltas = [_preintegrate(piece, bias, noise) for piece in pieces]
+    v, g, s, g_norm0 = _align(T_c0_c[:, :3, 3], R_c0_b, t_bc, deltas, noise.gravity_m_s2, settings)
+    R_w_c0, _ = Rotation.align_vectors([[0.0, 0.0, -1.0]], [g / np.linalg.norm(g)])
+    R_w = R_w_c0.as_matrix()
+    p_b = s * T_c0_c[:, :3, 3] - R_c0_b @ t_bc
+    T = np.tile(np.eye(4), (len(frames), 1, 1))
+    T[:, :3, :3] = R_w @ R_c0_b
+    T[:, :3, 3] = (p_b - p_b[0]) @ R_w.T
+    return Initialization(np.array([f.t_ns for f in frames], np.int64), T, v @ R_w.T, bias, s, g_norm0)
+
+
+# --- 1. visual structure from motion ----------------------------------------------------------
+
+
+def _common(a: FeatureFrame, b: FeatureFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ids, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
+    return ids, a.xy_norm[ia], b.xy_norm[ib]
+
+
+def _triangulate(T_c0_a: np.ndarray, T_c0_b: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """Points (c0 frame) from two views' normalised coordinates (DLT, ``cv2.triangulatePoints``)."""
+    import cv2
+
+    P = [np.linalg.inv(T)[:3] for T in (T_c0_a, T_c0_b)]
+    X = cv2.triangulatePoints(P[0], P[1], xa.T.astype(np.float64), xb.T.astype(np.float64))
+    return (X[:3] / X[3]).T
+
+
+def _in_front(T_c0_c: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return (points - T_c0_c[:3, 3]) @ T_c0_c[:3, 2] > 0
+
+
+def _visual_sfm(frames: list[FeatureFrame], focal_px: float, settings: InitSettings) -> np.ndarray:
+    """``T_c0_ck`` (N, 4, 4) up to scale, ``c0`` the first keyframe (module docstring, step 1)."""
+    import cv2
+
+    first, last = frames[0], frames[-1]
+    ids, x0, x1 = _common(first, last)
+    if len(ids) < settings.min_tracks:
+        raise EstimatorError(f"initialisation: the window's first and last keyframes share {len(ids)} tracks, "
+                             f"fewer than {settings.min_tracks}")
+    parallax_px = float(np.linalg.norm(x1 - x0, axis=1).mean()) * focal_px
+    if parallax_px < settings.min_parallax_px:
+        raise EstimatorError(f"initialisation: {parallax_px:.1f} px of parallax over the window, under "
+                             f"{settings.min_parallax_px} px; move the rig further")
+    E, inliers = cv2.findEssentialMat(x0, x1, focal=1.0, pp=(0.0, 0.0), method=cv2.RANSAC, prob=0.999,
+                                      threshold=settings.ransac_px / focal_px)
+    if E is None or E.shape != (3, 3):
+        raise EstimatorError("initialisation: no essential matrix between the window's ends")
+    _, R, t, mask = cv2.recoverPose(E, x0, x1, focal=1.0, pp=(0.0, 0.0), mask=inliers)
+    good = mask.ravel() > 0
+    if good.sum() < settings.min_tracks:
+        raise EstimatorError(f"initialisation: {int(good.sum())} tracks agree with the relative pose, fewer than "
+                             f"{settings.min_tracks}")
+    T_last_c0 = np.eye(4)
+    T_last_c0[:3, :3], T_last_c0[:3, 3] = R, t.ravel()
+    poses = {0: np.eye(4), len(frames) - 1: np.linalg.inv(T_last_c0)}
+    points = dict(zip(ids[good].tolist(), _triangulate(poses[0], poses[len(frames) - 1], x0[good], x1[good])))
+    points = {i: p for i, p in points.items() if _in_front(poses[0], p[None])[0]}
+    for k in range(1, len(frames) - 1):
+        poses[k] = _pnp(frames[k], points, settings)
+    return _bundle_adjust(frames, np.stack([poses[k] for k in range(len(frames))]), focal_px)
+
+
+def _bundle_adjust(frames: list[FeatureFrame], T_c0_c: np.ndarray, focal_px: float) -> np.ndarray:
+    """The window's camera poses refined on every track seen 3+ times (GTSAM smart factors, Levenberg-Marquardt),
+    the gauge held by ``c0``'s pose and the first-to-last distance (1: the SfM's unit)."""
+    import gtsam
+
+    X = [gtsam.symbol("c", k) for k in range(len(frames))]
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    graph.add(gtsam.PriorFactorPose3(X[0], gtsam.Pose3(T_c0_c[0]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+    graph.add(gtsam.RangeFactorPose3(X[0], X[-1], float(np.linalg.norm(T_c0_c[-1, :3, 3] - T_c0_c[0, :3, 3])),
+                                     gtsam.noiseModel.Isotropic.Sigma(1, 1e-6)))
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, 1.0 / focal_px)
+    K = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)
+    params = gtsam.SmartProjectionParams(gtsam.LinearizationMode.HESSIAN, gtsam.DegeneracyMode.ZERO_ON_DEGENERACY)
+    params.setRankTolerance(1.0 / focal_px)
+    params.setDynamicOutlierRejectionThreshold(5.0 / focal_px)
+    seen: dict[int, list[tuple[int, np.ndarray]]] = {}
+    for k, frame in enumerate(frames):
+        for track, xy in zip(frame.ids.tolist(), frame.xy_norm):
+            seen.setdefault(track, []).append((k, xy))
+    for observations in seen.values():
+        if len(observations) >= 3:
+            factor = gtsam.SmartProjectionPoseFactorCal3_S2(noise, K, params)
+            for k, xy in observations:
+                factor.add(np.asarray(xy, float), X[k])
+            graph.add(factor)
+    for k, T in enumerate(T_c0_c):
+        values.insert(X[k], gtsam.Pose3(T))
+    try:
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
+    except RuntimeError:
+        return T_c0_c  # an ill-posed window keeps the PnP poses; the alignment's checks judge them
+    return np.stack([result.atPose3(x).matrix() for x in X])
+
+
+def _pnp(frame: FeatureFrame, points: dict[int, np.ndarray], settings: InitSettings) -> np.ndarray:
+    import cv2
+
+    known = [(p, xy) for i, xy in zip(frame.ids.tolist(), frame.xy_norm) if (p := points.get(i)) is not None]
+    if len(known) < 6:
+        raise EstimatorError(f"initialisation: a keyframe sees {len(known)} triangulated tracks, too few for its pose")
+    obj = np.array([p for p, _ in known], np.float64)
+    img = np.array([xy for _, xy in known], np.float64)
+    ok, rvec, tvec, _ = cv2.solvePnPRansac(obj, img, np.eye(3), None, reprojectionError=0.01,
+                                           flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise EstimatorError("initialisation: PnP found no pose for a keyframe of the window")
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+    return np.linalg.inv(T)  # T_c0_ck
+
+
+# --- 2. the gyroscope bias ---------------------------------------------------------------------
+
+
+def _imu_between(t_imu, gyro, accel, a_ns: int, b_ns: int) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    """``(dt_s, gyro, accel)`` steps covering ``[a_ns, b_ns]``, each sample held until the next."""
+    k0 = max(int(np.searchsorted(t_imu, a_ns, side="right")) - 1, 0)
+    k1 = int(np.searchsorted(t_imu, b_ns, side="left"))
+    times = np.concatenate([[a_ns], t_imu[k0 + 1:k1], [b_ns]])
+    return [(float(dt) * 1e-9, gyro[k0 + i], accel[k0 + i]) for i, dt in enumerate(np.diff(times)) if dt > 0]
+
+
+def _preintegrate(piece, gyro_bias: np.ndarray, noise: ImuNoise):
+    import gtsam
+
+    params = gtsam.PreintegrationParams.MakeSharedU(noise.gravity_m_s2)
+    eye = np.eye(3)
+    params.setGyroscopeCovariance(noise.gyro_noise_rad_s_sqrt_hz ** 2 * eye)
+    params.setAccelerometerCovariance(noise.accel_noise_m_s2_sqrt_hz ** 2 * eye)
+    params.setIntegrationCovariance(1e-8 * eye)
+    pim = gtsam.PreintegratedImuMeasurements(params, gtsam.imuBias.ConstantBias(np.zeros(3), gyro_bias))
+    for dt, g, a in piece:
+        pim.integrateMeasurement(a, g, dt)
+    return pim
+
+
+def _rotation_residuals(pieces, R_c0_b: np.ndarray, bias: np.ndarray, noise: ImuNoise) -> np.ndarray:
+    out = []
+    for k, piece in enumerate(pieces):
+        dR = _preintegrate(piece, bias, noise).deltaRij().matrix()
+        R_visual = R_c0_b[k].T @ R_c0_b[k + 1]
+        out.append(Rotation.from_matrix(dR.T @ R_visual).as_rotvec())
+    return np.concatenate(out)
+
+
+def _gyro_bias(pieces, R_c0_b: np.ndarray, noise: ImuNoise) -> np.ndarray:
+    bias, step = np.zeros(3), 1e-4
+    for _ in range(2):
+        r = _rotation_residuals(pieces, R_c0_b, bias, noise)
+        J = np.column_stack([(_rotation_residuals(pieces, R_c0_b, bias + step * e, noise) - r) / step
+                             for e in np.eye(3)])
+        bias = bias - np.linalg.lstsq(J, r, rcond=None)[0]
+    return bias
+
+
+# --- 3-4. velocities, gravity, scale -----------------------------------------------------------
+
+
+def _align(p_c: np.ndarray, R_c0_b: np.ndarray, t_bc: np.ndarray, deltas, g_nominal: float,
+           settings: InitSettings):
+    """``(v (N, 3), g (3,), s, |g| before refinement)`` in ``c0`` (module docstring, steps 3-4)."""
+    n = len(p_c)
+    x = _solve_alignment(p_c, R_c0_b, t_bc, deltas, n, None)
+    g = x[3 * n:3 * n + 3]
+    g_norm0 = float(np.linalg.norm(g))
+    if abs(g_norm0 - g_nominal) > settings.max_gravity_error_m_s2 or x[-1] <= 0:
+        raise EstimatorError(f"initialisation: the visual-inertial alignment gives gravity {g_norm0:.2f} m/s^2 and "
+                             f"scale {x[-1]:.3f}; the window's motion does not fix them (move with more "
+                             f"acceleration, or check T_imu_cam and the time offset)")
+    g_hat = g / g_norm0
+    for _ in range(4):
+        B = _tangent_basis(g_hat)
+        x = _solve_alignment(p_c, R_c0_b, t_bc, deltas, n, (g_nominal * g_hat, B))
+        g = g_nominal * g_hat + B @ x[3 * n:3 * n + 2]
+        g_hat = g / np.linalg.norm(g)
+    if x[-1] <= 0:
+        raise EstimatorError("initialisation: the refined scale is not positive; record more motion")
+    return x[:3 * n].reshape(n, 3), g_nominal * g_hat, float(x[-1]), g_norm0
+
+
+def _tangent_basis(g_hat: np.ndarray) -> np.ndarray:
+    helper = np.array([1.0, 0.0, 0.0]) if abs(g_hat[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    b1 = np.cross(g_hat, helper)
+    b1 /= np.linalg.norm(b1)
+    return np.column_stack([b1, np.cross(g_hat, b1)])
+
+
+def _solve_alignment(p_c, R_c0_b, t_bc, deltas, n: int, gravity) -> np.ndarray:
+    """Least squares in ``[v_0 .. v_n-1, g (3) or w (2), s]``; ``gravity = (g0, B)`` fixes ``g = g0 + B w``."""
+    n_g = 3 if gravity is None else 2
+    A = np.zeros((6 * (n - 1), 3 * n + n_g + 1))
+    b = np.zeros(6 * (n - 1))
+    for k, pim in enumerate(deltas):
+        dt = pim.deltaTij()
+        rows = slice(6 * k, 6 * k + 3)
+        G_p, G_v = -0.5 * dt * dt * np.eye(3), -dt * np.eye(3)  # the gravity term of each equation
+        A[rows, 3 * k:3 * k + 3] = -dt * np.eye(3)
+        A[rows, -1] = p_c[k + 1] - p_c[k]
+        b[rows] = R_c0_b[k] @ pim.deltaPij() + (R_c0_b[k + 1] - R_c0_b[k]) @ t_bc
+        rows_v = slice(6 * k + 3, 6 * k + 6)
+        A[rows_v, 3 * k:3 * k + 3] = -np.eye(3)
+        A[rows_v, 3 * k + 3:3 * k + 6] = np.eye(3)
+        b[rows_v] = R_c0_b[k] @ pim.deltaVij()
+        if gravity is None:
+            A[rows, 3 * n:3 * n + 3], A[rows_v, 3 * n:3 * n + 3] = G_p, G_v
+        else:
+            g0, B = gravity
+            A[rows, 3 * n:3 * n + 2], A[rows_v, 3 * n:3 * n + 2] = G_p @ B, G_v @ B
+            b[rows] -= G_p @ g0
+            b[rows_v] -= G_v @ g0
+    return np.linalg.lstsq(A, b, rcond=None)[0]

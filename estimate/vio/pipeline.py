@@ -1,0 +1,131 @@
+"""IMU samples and feature frames in, head poses out: the VIO's start, then its back end.
+
+How it starts, without ground truth:
+
+1. **still** -- when the IMU's first ``static_window_s`` rest (:func:`estimate.vio.imu.static_start`),
+   the back end starts there at rest;
+2. **moving** -- otherwise (a head-mounted rig is never still: the head sways), each new frame
+   tries VINS-Mono's initialisation (:func:`estimate.vio.initialization.initialize`) on the last
+   ``init_keyframes`` frames taken every ``init_stride``-th; the back end starts at the window's
+   last frame with its state. Each failed try's reason is kept in :attr:`VioPipeline.events` (once
+   per distinct reason in a row), so a log says why the estimate began when it did.
+
+A frame before the start gives no pose; after it every frame is a keyframe of the back end.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from acquire.errors import EstimatorError
+from estimate.vio.backend import BackendSettings, VioBackend, VioState
+from estimate.vio.imu import ImuNoise, static_start
+from estimate.vio.initialization import InitSettings, initialize
+from estimate.vio.inputs import FeatureFrame
+
+__all__ = ["PipelineSettings", "VioPipeline"]
+
+
+@dataclass(frozen=True)
+class PipelineSettings:
+    static_window_s: float = 2.0
+    init_keyframes: int = 12
+    init_stride: int = 3
+    init_rotation_sd_rad: float = 0.03  # the dynamic start's tilt is good to about a degree
+    init_velocity_sd_m_s: float = 0.15  # and its velocity to the scale's ~20 %
+    keep_imu_s: float = 10.0  # IMU history kept for the start
+
+
+class VioPipeline:
+    """Feed :meth:`add_imu` and :meth:`add_frame` in time order; :meth:`add_frame` returns a pose once started."""
+
+    def __init__(self, T_imu_cam: np.ndarray, focal_px: float, *, noise: ImuNoise = ImuNoise(),
+                 backend: BackendSettings = BackendSettings(), init: InitSettings = InitSettings(),
+                 settings: PipelineSettings = PipelineSettings()) -> None:
+        self.T_imu_cam, self.focal_px, self.noise = np.asarray(T_imu_cam, float), float(focal_px), noise
+        self.settings, self.init_settings = settings, init
+        self.backend = VioBackend(self.T_imu_cam, self.focal_px, noise=noise, settings=backend)
+        self.events: list[tuple[int, str]] = []  # (t_ns, what happened) about the start
+        self.start_kind = ""  # still | moving, once started
+        self._imu: deque = deque()
+        self._frames: deque = deque(maxlen=settings.init_keyframes * settings.init_stride)
+        self._static_tried = False
+
+    @property
+    def started(self) -> bool:
+        return self.backend.started
+
+    def add_imu(self, t_ns: int, gyro_rad_s, accel_m_s2) -> None:
+        sample = (int(t_ns), np.asarray(gyro_rad_s, float), np.asarray(accel_m_s2, float))
+        if self.started:
+            self.backend.add_imu(*sample)
+            return
+        self._imu.append(sample)
+        while self._imu and sample[0] - self._imu[0][0] > self.settings.keep_imu_s * 1e9:
+            self._imu.popleft()
+
+    def add_frame(self, frame: FeatureFrame) -> VioState | None:
+        if self.started:
+            return self.backend.add_frame(frame)
+        self._frames.append(frame)
+        if not self._static_tried and self._imu and frame.t_ns - self._imu[0][0] >= self.settings.static_window_s * 1e9:
+            self._static_tried = True
+            if self._start_still():
+                return None
+        self._start_moving()
+        return None
+
+    # --- the two starts -------------------------------------------------------------------------
+
+    def _imu_arrays(self):
+        t = np.array([s[0] for s in self._imu], np.int64)
+        return t, np.array([s[1] for s in self._imu]), np.array([s[2] for s in self._imu])
+
+    def _start_still(self) -> bool:
+        t, gyro, accel = self._imu_arrays()
+        try:
+            start = static_start(t, gyro, accel, window_s=self.settings.static_window_s)
+        except EstimatorError as exc:
+            self._event(int(t[-1]), f"no static start: {exc}")
+            return False
+        self.backend.start(start.t_ns, start.R_world_imu, start.gyro_bias_rad_s)
+        self._hand_over(start.t_ns)
+        self.start_kind = "still"
+        self._event(start.t_ns, f"started still: gyro bias {np.round(start.gyro_bias_rad_s, 4).tolist()} rad/s")
+        for frame in [f for f in self._frames if f.t_ns > start.t_ns]:
+            self.backend.add_frame(frame)  # the frames already here (their poses were not asked for)
+        return True
+
+    def _start_moving(self) -> None:
+        s = self.settings
+        window = list(self._frames)[::-1][::s.init_stride][::-1]
+        if len(window) < s.init_keyframes:
+            return
+        t, gyro, accel = self._imu_arrays()
+        try:
+            init = initialize(window, t, gyro, accel, self.T_imu_cam, self.focal_px, noise=self.noise,
+                              settings=self.init_settings)
+        except EstimatorError as exc:
+            self._event(window[-1].t_ns, str(exc))
+            return
+        R, p, v = init.T_world_imu[-1, :3, :3], init.T_world_imu[-1, :3, 3], init.velocity_world_m_s[-1]
+        self.backend.start(int(init.t_ns[-1]), R, init.gyro_bias_rad_s, position_m=p, velocity_m_s=v,
+                           rotation_sd_rad=s.init_rotation_sd_rad, velocity_sd_m_s=s.init_velocity_sd_m_s)
+        self._hand_over(int(init.t_ns[-1]))
+        self.start_kind = "moving"
+        self._event(int(init.t_ns[-1]), f"started moving: scale {init.scale:.3f} m per SfM unit, gravity "
+                                        f"{init.gravity_norm_before_refinement_m_s2:.2f} m/s^2 before refinement")
+
+    def _hand_over(self, t_ns: int) -> None:
+        """The buffered IMU samples from the start on go to the back end."""
+        for sample in self._imu:
+            if sample[0] >= t_ns - 20_000_000:  # the one before the start too: the back end holds it
+                self.backend.add_imu(*sample)
+        self._imu.clear()
+
+    def _event(self, t_ns: int, what: str) -> None:
+        if not self.events or self.events[-1][1] != what:
+            self.events.append((t_ns, what))

@@ -1,0 +1,84 @@
+"""VINS-Mono's initialisation on a simulated moving rig: the gravity direction, velocity, scale and gyro bias it finds.
+
+The rig (drivers.sim: a head trajectory swaying and turning, ``simulate_imu`` with the ZR300's noise
+and a gyro bias, world y up) carries a camera looking ahead at 200 landmarks 2-6 m away; features
+are their normalised projections with 0.5 px of noise at a 450 px focal length. No truth goes in.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acquire.errors import EstimatorError
+from acquire.frames import make_transform
+from drivers.sim.imu import ImuNoise as SimImuNoise
+from drivers.sim.imu import simulate_imu
+from drivers.sim.trajectory import HeadTrajectory, Sinusoids
+from estimate.vio.imu import ImuNoise
+from estimate.vio.initialization import initialize
+from estimate.vio.inputs import FeatureFrame
+
+FOCAL_PX = 450.0
+# the camera looks along the head's z, OpenCV axes (x right = head -x, y down = head -y), 5 cm ahead of the IMU
+T_HEAD_IMU = np.eye(4)
+T_IMU_CAM = make_transform(np.diag([-1.0, -1.0, 1.0]), [0.0, 0.02, 0.05])
+BIAS = np.array([0.004, -0.006, 0.003])
+SIM_NOISE = SimImuNoise()
+# the estimator's noise: the ZR300's, with the simulated lab's gravity
+NOISE = ImuNoise(SIM_NOISE.gyro_noise_rad_s_sqrt_hz, SIM_NOISE.gyro_bias_walk_rad_s2_sqrt_hz,
+                 SIM_NOISE.accel_noise_m_s2_sqrt_hz, SIM_NOISE.accel_bias_walk_m_s3_sqrt_hz, 9.80665)
+
+
+def moving_rig(seed=0, amplitude_m=0.15):
+    rng = np.random.default_rng(seed)
+    trajectory = HeadTrajectory(np.array([0.0, 1.6, 0.0]), np.array([0.3, 0.1, 0.0]),
+                                position=Sinusoids(amplitude_m * np.array([[1.0, 0.3, 0.5], [0.2, 0.5, -0.4]]),
+                                                   [0.7, 1.1], [0.0, 1.0]),
+                                angles=Sinusoids(np.radians([[12.0, 0, 0], [0, 8.0, 0], [0, 0, 5.0]]),
+                                                 [0.5, 0.8, 1.3], [0.0, 0.5, 1.0]))
+    t_imu = np.arange(0.0, 2.5, 1 / 200.0)
+    imu = simulate_imu(trajectory, T_HEAD_IMU, t_imu, SIM_NOISE, rng, rate_hz=200.0, initial_gyro_bias=BIAS)
+    landmarks = np.column_stack([rng.uniform(-3, 3, 200), rng.uniform(-1, 3, 200), rng.uniform(2, 6, 200)])
+    frames = []
+    for k, t in enumerate(np.arange(0.0, 2.5, 0.15)):
+        T_world_cam = trajectory.transforms_world_head(np.array([t]))[0] @ T_HEAD_IMU @ T_IMU_CAM
+        p_cam = (landmarks - T_world_cam[:3, 3]) @ T_world_cam[:3, :3]
+        seen = (p_cam[:, 2] > 0.5) & (np.abs(p_cam[:, 0] / p_cam[:, 2]) < 0.7) & (np.abs(p_cam[:, 1] / p_cam[:, 2]) < 0.5)
+        xy = p_cam[seen, :2] / p_cam[seen, 2:] + rng.normal(0, 0.5 / FOCAL_PX, (int(seen.sum()), 2))
+        frames.append(FeatureFrame(int(round(t * 1e9)), np.flatnonzero(seen).astype(np.int64), xy))
+    return trajectory, (np.round(t_imu * 1e9).astype(np.int64), imu.gyro_rad_s, imu.accel_m_s2), frames
+
+
+def test_gravity_velocity_scale_and_gyro_bias_from_a_moving_window():
+    trajectory, (t, gyro, accel), frames = moving_rig()
+    init = initialize(frames[:12], t, gyro, accel, T_IMU_CAM, FOCAL_PX, noise=NOISE)
+    # the gyro's white noise alone leaves sigma_g / sqrt(window) per axis on the bias: 3 of those
+    window_s = (init.t_ns[-1] - init.t_ns[0]) * 1e-9
+    assert np.allclose(init.gyro_bias_rad_s, BIAS, atol=3 * NOISE.gyro_noise_rad_s_sqrt_hz / np.sqrt(window_s))
+    times = init.t_ns * 1e-9
+    R_world_head = trajectory.rotation_world_head(times).as_matrix()
+    up_true = np.einsum("nji,j->ni", R_world_head, [0.0, 1.0, 0.0])  # the sim's up in the IMU frame
+    up_found = np.einsum("nji,j->ni", init.T_world_imu[:, :3, :3], [0.0, 0.0, 1.0])
+    assert np.degrees(np.arccos(np.clip((up_true * up_found).sum(axis=1), -1, 1))).max() < 1.0
+    speed_true = np.linalg.norm(trajectory.position_world(times, 1), axis=1)
+    speed_found = np.linalg.norm(init.velocity_world_m_s, axis=1)
+    # the ZR300's accelerometer noise (0.08 m/s^2 / sqrt(Hz)) moves each 0.15 s interval's velocity by ~0.03 m/s
+    assert np.abs(speed_found - speed_true).max() < 0.1
+    travelled_true = np.linalg.norm(trajectory.position_world(times[-1:])[0] - trajectory.position_world(times[:1])[0])
+    travelled = np.linalg.norm(init.T_world_imu[-1, :3, 3] - init.T_world_imu[0, :3, 3])
+    # the scale from 1.65 s of that accelerometer: good to ~10 %, which the back end's IMU factors then refine
+    assert travelled == pytest.approx(travelled_true, rel=0.15)
+    assert init.gravity_norm_before_refinement_m_s2 == pytest.approx(9.81, abs=0.5)
+
+
+def test_a_window_without_parallax_or_tracks_says_what_is_missing():
+    _, (t, gyro, accel), frames = moving_rig()
+    still = [FeatureFrame(f.t_ns, frames[0].ids, frames[0].xy_norm) for f in frames[:12]]
+    with pytest.raises(EstimatorError, match="parallax"):
+        initialize(still, t, gyro, accel, T_IMU_CAM, FOCAL_PX, noise=NOISE)
+    few = [FeatureFrame(f.t_ns, f.ids[:5], f.xy_norm[:5]) for f in frames[:12]]
+    with pytest.raises(EstimatorError, match="share"):
+        initialize(few, t, gyro, accel, T_IMU_CAM, FOCAL_PX, noise=NOISE)
+    with pytest.raises(EstimatorError, match="at least 4 keyframes"):
+        initialize(frames[:2], t, gyro, accel, T_IMU_CAM, FOCAL_PX, noise=NOISE)
