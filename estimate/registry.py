@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 
 from acquire.errors import ConfigError
 from acquire.replay import Estimator
@@ -12,6 +13,7 @@ ESTIMATORS: dict[str, str] = {
     "clock_refit": "estimate.clock_refit:ClockRefit",
     "room_map": "estimate.room_map:RoomMapEstimator",
     "sync_align": "estimate.sync_align:SyncAlign",
+    "vio": "estimate.vio.estimator:VioEstimator",
 }
 
 
@@ -20,4 +22,9 @@ def load_estimator(name: str, **options) -> Estimator:
     if path is None:
         raise ConfigError(f"unknown estimator {name!r}; estimators: {', '.join(sorted(ESTIMATORS))}")
     module_name, _, class_name = path.partition(":")
-    return getattr(importlib.import_module(module_name), class_name)(**options)
+    cls = getattr(importlib.import_module(module_name), class_name)
+    try:
+        return cls(**options)
+    except TypeError as exc:  # an option the estimator does not take
+        accepted = [p for p in inspect.signature(cls).parameters if p != "self"]
+        raise ConfigError(f"estimator {name!r}: {exc}; its options: {', '.join(accepted) or 'none'}") from None

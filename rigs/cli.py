@@ -112,15 +112,25 @@ def recover(source, target, as_json, force) -> None:
 @cli.command()
 @click.argument("log", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--estimator", "names", multiple=True, required=True, help="Estimator to run (repeatable).")
+@click.option("--option", "options", multiple=True, metavar="ESTIMATOR.KEY=VALUE",
+              help="An estimator's option, e.g. vio.imu_camera=calibration/slam_camera_imu.yaml (repeatable).")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), help="Derived MCAP (default LOG.derived.mcap).")
 @click.option("--realtime", is_flag=True, help="Feed messages at the pace they were recorded.")
 @click.option("--force", is_flag=True, help="Overwrite --out if it exists.")
-def replay(log, names, out, realtime, force) -> None:
+def replay(log, names, options, out, realtime, force) -> None:
     """Feed LOG in log-time order to estimators and write their outputs to a derived MCAP."""
     from acquire.replay import replay as run_replay
     from estimate.registry import load_estimator
 
-    estimators = [load_estimator(n) for n in names]
+    per_estimator: dict[str, dict[str, str]] = {n: {} for n in names}
+    for text in options:
+        key, eq, value = text.partition("=")
+        name, dot, option = key.partition(".")
+        if not (eq and dot and option) or name not in per_estimator:
+            raise click.BadParameter(f"{text!r}: give ESTIMATOR.KEY=VALUE for one of the --estimator names "
+                                     f"({', '.join(names)})", param_hint="--option")
+        per_estimator[name][option] = value
+    estimators = [load_estimator(n, **per_estimator[n]) for n in names]
     out = out or log.with_suffix(".derived.mcap")
     report = run_replay(log, estimators, out=out, realtime=realtime, overwrite=force)
     click.echo(f"replayed {report.messages_in} messages through {', '.join(names)}: {report.outputs} outputs "

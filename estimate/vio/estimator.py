@@ -1,0 +1,134 @@
+"""The VIO as a replay (and live) estimator: ``gazerig replay LOG --estimator vio --option vio.imu_camera=FILE``.
+
+It reads, from one camera + IMU device (the SLAM rig's ``slam``: ``/slam/imu``, ``/slam/features``,
+``/slam/calibration`` by default):
+
+- ``ImuSample`` records, at their log times;
+- the camera's ``CameraCalibration`` (``plumb_bob`` or ``kannala_brandt``), to undistort the
+  tracked features' pixels into normalised coordinates (``cv2.undistortPoints`` /
+  ``cv2.fisheye.undistortPoints``);
+- ``Keypoints`` feature tracks, each frame put on the IMU's time line with the camera-IMU
+  calibration's ``t_offset_s`` (``t_imu = t_cam + t_offset_s``, :mod:`calibrate.imu_camera`).
+
+``imu_camera`` names that calibration file (``gazerig calibrate imu-camera``): its
+``T_<imu>_<cam>`` transform and ``t_offset_s``. Rates do not observe the lever arm, so its
+translation is what the file holds (zero from the procedure, or the rig's mounting drawing written
+into it).
+
+Outputs, on the IMU's time line: ``/vio/pose`` (a ``FrameTransform`` ``T_vio_world_<imu>`` per
+keyframe, gravity along the world's ``-z``), the same on ``/tf``, and ``/vio/log`` lines saying how
+and when the estimate started, and every solver restart.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from acquire.errors import ConfigError, EstimatorError
+from acquire.log_reader import LogMessage
+from acquire.messages import CameraCalibration, FrameTransform, ImuSample, Keypoints, LogLevel, LogLine
+from acquire.replay import Estimator, Output
+from estimate.vio.inputs import FeatureFrame
+from estimate.vio.pipeline import VioPipeline
+
+__all__ = ["VioEstimator", "read_imu_camera", "normalised_coordinates"]
+
+WORLD_FRAME = "vio_world"
+
+
+def read_imu_camera(path: str | Path) -> tuple[np.ndarray, float, str, str]:
+    """``(T_imu_cam, t_offset_s, imu frame, camera frame)`` from an imu-camera calibration file."""
+    from acquire.frames import transform_from_dict
+    from calibrate.files import read_calibration
+
+    doc = read_calibration(path)
+    if doc.get("kind") != "imu-camera":
+        raise ConfigError(f"{path}: a {doc.get('kind')!r} calibration; the VIO needs an imu-camera one "
+                          f"(gazerig calibrate imu-camera)")
+    try:
+        (entry,) = doc["transforms"]
+        t_offset_s = float(doc["values"]["t_offset_s"])
+        T = transform_from_dict({k: entry[k] for k in ("translation_m", "rotation_xyzw")})
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{path}: needs one transform T_<imu>_<cam> and values.t_offset_s ({exc})") from None
+    return T, t_offset_s, str(entry["to"]), str(entry["from"])
+
+
+def normalised_coordinates(uv_px: np.ndarray, calibration: CameraCalibration) -> np.ndarray:
+    """Pixels to undistorted normalised coordinates ``(x / z, y / z)`` through the camera's model."""
+    import cv2
+
+    K = np.asarray(calibration.K, float).reshape(3, 3)
+    D = np.asarray(calibration.D, float)
+    points = np.asarray(uv_px, np.float64).reshape(-1, 1, 2)
+    if len(points) == 0:
+        return np.zeros((0, 2))
+    if calibration.distortion_model == "kannala_brandt":
+        return cv2.fisheye.undistortPoints(points, K, D[:4]).reshape(-1, 2)
+    if calibration.distortion_model == "plumb_bob":
+        return cv2.undistortPoints(points, K, D).reshape(-1, 2)
+    raise EstimatorError(f"camera {calibration.frame_id!r}: distortion model {calibration.distortion_model!r}; "
+                         f"the VIO reads plumb_bob and kannala_brandt")
+
+
+class VioEstimator(Estimator):
+    """Visual-inertial odometry from one camera's feature tracks and its IMU (module docstring)."""
+
+    name = "vio"
+    description = "camera features + IMU -> head poses (/vio/pose, /tf), GTSAM visual-inertial odometry"
+    schemas = ("gazerig.ImuSample", "foxglove.CameraCalibration", "gazerig.Keypoints")
+
+    def __init__(self, imu_camera: str = "", device: str = "slam", imu_topic: str = "", features_topic: str = "",
+                 calibration_topic: str = "") -> None:
+        if not imu_camera:
+            raise ConfigError("the vio estimator needs the camera-IMU calibration: --option vio.imu_camera=FILE "
+                              "(from gazerig calibrate imu-camera)")
+        self.T_imu_cam, self.t_offset_s, self.imu_frame, self.camera_frame = read_imu_camera(imu_camera)
+        self.imu_topic = imu_topic or f"/{device}/imu"
+        self.features_topic = features_topic or f"/{device}/features"
+        self.calibration_topic = calibration_topic or f"/{device}/calibration"
+        self.topics = (self.imu_topic, self.features_topic, self.calibration_topic)
+        self._calibration: CameraCalibration | None = None
+        self._pipeline: VioPipeline | None = None
+        self._reported = (0, 0)  # pipeline events and solver failures already logged
+
+    def process(self, msg: LogMessage) -> list[Output]:
+        record = msg.record
+        if msg.topic == self.calibration_topic and isinstance(record, CameraCalibration):
+            if self._calibration is None:
+                self._calibration = record
+                focal = float(np.sqrt(record.K[0] * record.K[4]))
+                self._pipeline = VioPipeline(self.T_imu_cam, focal)
+            return []
+        if self._pipeline is None:
+            if msg.topic == self.features_topic:
+                raise EstimatorError(f"features on {self.features_topic} before any camera calibration on "
+                                     f"{self.calibration_topic}: the VIO cannot undistort them")
+            return []
+        if msg.topic == self.imu_topic and isinstance(record, ImuSample):
+            self._pipeline.add_imu(msg.log_time_ns, record.gyro_rad_s, record.accel_m_s2)
+            return []
+        if msg.topic == self.features_topic and isinstance(record, Keypoints):
+            t_ns = msg.log_time_ns + int(round(self.t_offset_s * 1e9))
+            frame = FeatureFrame(t_ns, np.asarray(record.ids, np.int64),
+                                 normalised_coordinates(record.uv_px, self._calibration))
+            state = self._pipeline.add_frame(frame)
+            return self._log_lines() + ([] if state is None else self._pose_outputs(state))
+        return []
+
+    def _pose_outputs(self, state) -> list[Output]:
+        q = Rotation.from_matrix(state.T_world_imu[:3, :3]).as_quat(canonical=True)
+        pose = FrameTransform(state.t_ns, WORLD_FRAME, self.imu_frame, tuple(state.T_world_imu[:3, 3]), tuple(q))
+        return [("/vio/pose", pose), ("/tf", pose)]
+
+    def _log_lines(self) -> list[Output]:
+        events, failures = self._pipeline.events, self._pipeline.backend.failures
+        seen_events, seen_failures = self._reported
+        out = [("/vio/log", LogLine(t, LogLevel.INFO, what, name="vio")) for t, what in events[seen_events:]]
+        out += [("/vio/log", LogLine(t, LogLevel.WARNING, f"solver restarted after: {why}", name="vio"))
+                for t, why in failures[seen_failures:]]
+        self._reported = (len(events), len(failures))
+        return out
