@@ -47,6 +47,7 @@ class BackendSettings:
     pixel_sd_px: float = 1.0
     outlier_px: float = 6.0
     min_observations: int = 3
+    max_features: int = 150  # per keyframe: the tracks already in the solver first, then the longest
     max_track_keyframes: int = 40  # a track's factor spans at most this many keyframes, then a new one starts
     landmark_distance_threshold_m: float = 30.0
     prior_position_sd_m: float = 1e-3
@@ -306,10 +307,18 @@ class VioBackend:
                 self._poses[k] = estimate.atPose3(x).matrix()
         return np.asarray(self._key_times, np.int64), np.stack([self._poses[k] for k in range(len(self._key_times))])
 
+    def _budget(self, frame: FeatureFrame) -> list[tuple[int, np.ndarray]]:
+        """At most ``max_features`` of the frame's tracks: those with a factor first, then the longer-seen."""
+        features = list(zip(frame.ids.tolist(), frame.xy_norm))
+        if len(features) <= self.settings.max_features:
+            return features
+        rank = {t: (t not in self._slots, -len(self._tracks.get(t, ()))) for t, _ in features}
+        return sorted(features, key=lambda f: rank[f[0]])[:self.settings.max_features]
+
     def _feature_factors(self, frame: FeatureFrame, k: int, graph) -> tuple[list[int], list[int]]:
         """Add each grown track's new smart factor to ``graph``; the solver slots they replace, and their ids."""
         replaced, added = [], []
-        for track, xy in zip(frame.ids.tolist(), frame.xy_norm):
+        for track, xy in self._budget(frame):
             observations = self._tracks.setdefault(track, [])
             if len(observations) == self.settings.max_track_keyframes or (
                     observations and self._too_old(observations[0][0], frame.t_ns)):

@@ -10,6 +10,7 @@ It reads, from one camera + IMU device (the SLAM rig's ``slam``: ``/slam/imu``, 
 - ``Keypoints`` feature tracks, each frame put on the IMU's time line with the camera-IMU
   calibration's ``t_offset_s`` (``t_imu = t_cam + t_offset_s``, :mod:`calibrate.imu_camera`).
 
+``imu`` names the IMU's noise (:data:`estimate.vio.imu.IMU_PRESETS`: ``adis16448``, ``zr300``).
 ``imu_camera`` names that calibration file (``gazerig calibrate imu-camera``): its
 ``T_<imu>_<cam>`` transform and ``t_offset_s``. Rates do not observe the lever arm, so its
 translation is what the file holds (zero from the procedure, or the rig's mounting drawing written
@@ -82,7 +83,10 @@ class VioEstimator(Estimator):
     schemas = ("gazerig.ImuSample", "foxglove.CameraCalibration", "gazerig.Keypoints")
 
     def __init__(self, imu_camera: str = "", device: str = "slam", imu_topic: str = "", features_topic: str = "",
-                 calibration_topic: str = "") -> None:
+                 calibration_topic: str = "", imu: str = "adis16448") -> None:
+        from estimate.vio.imu import imu_noise
+
+        self.noise = imu_noise(imu)
         if not imu_camera:
             raise ConfigError("the vio estimator needs the camera-IMU calibration: --option vio.imu_camera=FILE "
                               "(from gazerig calibrate imu-camera)")
@@ -101,7 +105,7 @@ class VioEstimator(Estimator):
             if self._calibration is None:
                 self._calibration = record
                 focal = float(np.sqrt(record.K[0] * record.K[4]))
-                self._pipeline = VioPipeline(self.T_imu_cam, focal)
+                self._pipeline = VioPipeline(self.T_imu_cam, focal, noise=self.noise)
             return []
         if self._pipeline is None:
             if msg.topic == self.features_topic:

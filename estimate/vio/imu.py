@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from acquire.errors import EstimatorError
+from acquire.errors import ConfigError, EstimatorError
 
-__all__ = ["ImuNoise", "StaticStart", "preintegration_params", "static_start"]
+__all__ = ["ImuNoise", "IMU_PRESETS", "imu_noise", "StaticStart", "preintegration_params", "static_start"]
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,9 @@ class ImuNoise:
     gravity_m_s2: float = 9.81
 
 
+MIN_GYRO_WALK, MIN_ACCEL_WALK = 1e-5, 1e-3  # rad/s^2/sqrt(Hz), m/s^3/sqrt(Hz)
+
+
 def preintegration_params(noise: ImuNoise):
     """``gtsam.PreintegrationCombinedParams`` for ``noise`` (z-up world)."""
     import gtsam
@@ -45,9 +48,25 @@ def preintegration_params(noise: ImuNoise):
     p.setGyroscopeCovariance(noise.gyro_noise_rad_s_sqrt_hz ** 2 * eye)
     p.setAccelerometerCovariance(noise.accel_noise_m_s2_sqrt_hz ** 2 * eye)
     p.setIntegrationCovariance(1e-8 * eye)  # the integration's own (Euler) error, as GTSAM's examples set it
-    p.setBiasOmegaCovariance(noise.gyro_bias_walk_rad_s2_sqrt_hz ** 2 * eye)
-    p.setBiasAccCovariance(noise.accel_bias_walk_m_s3_sqrt_hz ** 2 * eye)
+    # the biases' walk, floored: a datasheet's few 1e-6 make the bias blocks of a keyframe's information
+    # some 1e12 times stiffer than the rest, which GTSAM's Cholesky then calls indeterminate
+    p.setBiasOmegaCovariance(max(noise.gyro_bias_walk_rad_s2_sqrt_hz, MIN_GYRO_WALK) ** 2 * eye)
+    p.setBiasAccCovariance(max(noise.accel_bias_walk_m_s3_sqrt_hz, MIN_ACCEL_WALK) ** 2 * eye)
     return p
+
+
+#: Noise densities by IMU: EuRoC's ADIS16448 (its imu0/sensor.yaml) and the RealSense ZR300's BMI055 as
+#: VINS-Mono configures it (config/realsense/realsense_fisheye_config.yaml; also the simulated lab's).
+IMU_PRESETS: dict[str, ImuNoise] = {
+    "adis16448": ImuNoise(),
+    "zr300": ImuNoise(0.004, 2.0e-6, 0.08, 4.0e-5, 9.80665),
+}
+
+
+def imu_noise(preset: str) -> ImuNoise:
+    if preset not in IMU_PRESETS:
+        raise ConfigError(f"IMU {preset!r}: the VIO knows the noise of {', '.join(sorted(IMU_PRESETS))}")
+    return IMU_PRESETS[preset]
 
 
 @dataclass(frozen=True)

@@ -76,10 +76,11 @@ def initialize(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_i
     if float(np.linalg.norm(accel[inside], axis=1).std()) < settings.min_accel_sd_m_s2:
         raise EstimatorError("initialisation: the rig hardly accelerated over the window (metric scale is not "
                              "observable); move it, not only turn it")
-    T_c0_c = _visual_sfm(frames, focal_px, settings)
     R_bc, t_bc = T_imu_cam[:3, :3], T_imu_cam[:3, 3]
-    R_c0_b = T_c0_c[:, :3, :3] @ R_bc.T
     pieces = [_imu_between(t_imu, gyro, accel, a.t_ns, b.t_ns) for a, b in zip(frames, frames[1:])]
+    _check_translation_parallax(frames, pieces, R_bc, focal_px, noise, settings)
+    T_c0_c = _visual_sfm(frames, focal_px, settings)
+    R_c0_b = T_c0_c[:, :3, :3] @ R_bc.T
     bias = _gyro_bias(pieces, R_c0_b, noise)
     deltas = [_preintegrate(piece, bias, noise) for piece in pieces]
     v, g, s, g_norm0 = _align(T_c0_c[:, :3, 3], R_c0_b, t_bc, deltas, noise.gravity_m_s2, settings)
@@ -93,6 +94,33 @@ def initialize(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_i
 
 
 # --- 1. visual structure from motion ----------------------------------------------------------
+
+
+def _check_translation_parallax(frames, pieces, R_bc: np.ndarray, focal_px: float, noise: ImuNoise,
+                                settings: InitSettings) -> None:
+    """The window must translate, not only turn: the parallax left once the gyro's rotation is taken out.
+
+    A head turning on the spot moves every feature, but gives the five-point solver no baseline
+    and the alignment no scale; the rotation from the first to the last keyframe, integrated from
+    the gyro (bias zero: a few mrad/s over a second or two are a fraction of a degree), maps the
+    first keyframe's features to where pure rotation would put them.
+    """
+    R_b = np.eye(3)
+    for piece in pieces:
+        R_b = R_b @ _preintegrate(piece, np.zeros(3), noise).deltaRij().matrix()
+    R_cN_c0 = (R_bc.T @ R_b @ R_bc).T
+    ids, x0, x1 = _common(frames[0], frames[-1])
+    if len(ids) < settings.min_tracks:
+        raise EstimatorError(f"initialisation: the window's first and last keyframes share {len(ids)} tracks, "
+                             f"fewer than {settings.min_tracks}")
+    rays = np.column_stack([x0, np.ones(len(x0))]) @ R_cN_c0.T
+    ahead = rays[:, 2] > 1e-6
+    derotated = rays[ahead, :2] / rays[ahead, 2:]
+    parallax_px = float(np.median(np.linalg.norm(derotated - x1[ahead], axis=1))) * focal_px if ahead.any() else 0.0
+    if parallax_px < settings.min_parallax_px / 2:
+        raise EstimatorError(f"initialisation: the rig turned but hardly moved over the window ({parallax_px:.1f} px "
+                             f"of parallax without the rotation); walk or move it sideways")
+
 
 
 def _common(a: FeatureFrame, b: FeatureFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
