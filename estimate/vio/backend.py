@@ -183,6 +183,27 @@ class VioBackend:
             self._step(self._hold, (t_end_ns - self._t_integrated) * 1e-9, bias)
             self._t_integrated = t_end_ns
 
+    def predict_at(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(T_world_imu, velocity)`` at ``t_ns`` (after the last keyframe): its state carried on by the IMU
+        samples given since, each held until the next (the IMU-rate pose between keyframes)."""
+        if self._state is None:
+            raise EstimatorError("the VIO back end has not started")
+        nav, bias = self._state
+        pim = self._gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
+        t_last, hold = self._t_integrated, self._hold
+        for t, gyro, accel in self._imu:
+            if t > t_ns:
+                break
+            if t > t_last and hold is not None:
+                pim.integrateMeasurement(hold[1], hold[0], (t - t_last) * 1e-9)
+                t_last = t
+            hold = (gyro, accel)
+            t_last = max(t_last, t)
+        if hold is not None and t_ns > t_last:
+            pim.integrateMeasurement(hold[1], hold[0], (t_ns - t_last) * 1e-9)
+        predicted = pim.predict(nav, bias)
+        return predicted.pose().matrix(), np.asarray(predicted.velocity(), float)
+
     def _step(self, sample, dt_s: float, bias) -> None:
         gyro, accel = sample
         self._pim.integrateMeasurement(accel, gyro, dt_s)

@@ -17,8 +17,10 @@ translation is what the file holds (zero from the procedure, or the rig's mounti
 into it).
 
 Outputs, on the IMU's time line: ``/vio/pose`` (a ``FrameTransform`` ``T_vio_world_<imu>`` per
-keyframe, gravity along the world's ``-z``), the same on ``/tf``, and ``/vio/log`` lines saying how
-and when the estimate started, and every solver restart.
+keyframe, gravity along the world's ``-z``), the same on ``/tf``, ``/vio/imu_pose`` at every IMU
+sample after a keyframe (its state carried on by the IMU, so a 50 Hz gaze sample finds a head pose
+at its own time), and ``/vio/log`` lines saying how and when the estimate started, and every
+solver restart.
 """
 
 from __future__ import annotations
@@ -98,6 +100,7 @@ class VioEstimator(Estimator):
         self._calibration: CameraCalibration | None = None
         self._pipeline: VioPipeline | None = None
         self._reported = (0, 0)  # pipeline events and solver failures already logged
+        self._last_keyframe_ns = 0
 
     def process(self, msg: LogMessage) -> list[Output]:
         record = msg.record
@@ -114,7 +117,10 @@ class VioEstimator(Estimator):
             return []
         if msg.topic == self.imu_topic and isinstance(record, ImuSample):
             self._pipeline.add_imu(msg.log_time_ns, record.gyro_rad_s, record.accel_m_s2)
-            return []
+            if not self._pipeline.started or msg.log_time_ns <= self._last_keyframe_ns:
+                return []
+            T, _ = self._pipeline.backend.predict_at(msg.log_time_ns)
+            return [("/vio/imu_pose", self._transform(msg.log_time_ns, T))]
         if msg.topic == self.features_topic and isinstance(record, Keypoints):
             t_ns = msg.log_time_ns + int(round(self.t_offset_s * 1e9))
             frame = FeatureFrame(t_ns, np.asarray(record.ids, np.int64),
@@ -124,9 +130,13 @@ class VioEstimator(Estimator):
         return []
 
     def _pose_outputs(self, state) -> list[Output]:
-        q = Rotation.from_matrix(state.T_world_imu[:3, :3]).as_quat(canonical=True)
-        pose = FrameTransform(state.t_ns, WORLD_FRAME, self.imu_frame, tuple(state.T_world_imu[:3, 3]), tuple(q))
+        self._last_keyframe_ns = state.t_ns
+        pose = self._transform(state.t_ns, state.T_world_imu)
         return [("/vio/pose", pose), ("/tf", pose)]
+
+    def _transform(self, t_ns: int, T_world_imu: np.ndarray) -> FrameTransform:
+        q = Rotation.from_matrix(T_world_imu[:3, :3]).as_quat(canonical=True)
+        return FrameTransform(t_ns, WORLD_FRAME, self.imu_frame, tuple(T_world_imu[:3, 3]), tuple(q))
 
     def _log_lines(self) -> list[Output]:
         events, failures = self._pipeline.events, self._pipeline.backend.failures

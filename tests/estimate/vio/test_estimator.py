@@ -62,12 +62,18 @@ def test_replaying_a_log_through_the_vio_estimator(shared_data, tmp_path, capsys
     with LogReader(out) as reader:
         poses = [(msg.log_time_ns, msg.record) for msg in reader.messages(["/vio/pose"])]
         lines = [msg.record.message for msg in reader.messages(["/vio/log"])]
+        imu_rate = [msg.record for msg in reader.messages(["/vio/imu_pose"])]
     assert any(line.startswith("started still") for line in lines)
     assert {p.parent_frame_id for _, p in poses} == {"vio_world"} and {p.child_frame_id for _, p in poses} == {"imu0"}
     truth = np.loadtxt(truth_file, delimiter=",", comments="#")
     ate = absolute_trajectory_error([p.t_ns for _, p in poses], [p.translation_m for _, p in poses],
                                     truth[:, 0].astype(np.int64), truth[:, 1:4])
     assert len(poses) > 500 and ate.rmse_m < 0.047
+    # between keyframes, the IMU carries the pose on at 200 Hz: as good as the keyframes' own
+    assert len(imu_rate) > 9 * len(poses)
+    between = absolute_trajectory_error([p.t_ns for p in imu_rate], [p.translation_m for p in imu_rate],
+                                        truth[:, 0].astype(np.int64), truth[:, 1:4])
+    assert between.rmse_m < 0.047
 
 
 def test_the_estimators_options_are_checked(tmp_path, capsys):
