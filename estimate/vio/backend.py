@@ -11,9 +11,13 @@ the world ``v_k`` and the IMU biases ``b_k``. Factors:
 - a zero-velocity prior on a keyframe when the rig was still since the last: the features did not
   move (median displacement under ``still_disparity_px``) and the IMU interval's mean rate and
   specific force are those of rest (the IMU alone cannot tell rest from a steady hover or walk);
-- per feature track one ``SmartProjectionPoseFactorCal3_S2`` on the keyframes that saw it, with
-  ``body_P_sensor = T_imu_cam`` and a unit calibration (the front end gives undistorted normalised
-  coordinates), isotropic noise ``pixel_sd_px / focal_px``, degenerate tracks (no parallax yet)
+- per feature track one smart projection factor on the keyframes that saw it, with
+  ``body_P_sensor = T_imu_cam``: for a fisheye camera (``fisheye=(K, D)``, Kannala-Brandt) a
+  ``SmartProjectionPoseFactorCal3Fisheye`` fed the pixels themselves with isotropic noise
+  ``pixel_sd_px`` (a pixel's error is the same anywhere in a fisheye image, while its normalised
+  coordinates stretch by ``1 / cos^2`` of the ray's angle); otherwise a
+  ``SmartProjectionPoseFactorCal3_S2`` with a unit calibration fed the undistorted normalised
+  coordinates with noise ``pixel_sd_px / focal_px``; degenerate tracks (no parallax yet)
   zeroed, reprojections beyond ``outlier_px`` rejected by GTSAM's dynamic outlier threshold. A
   track seen again gets a new factor with all its observations that *replaces* the old one in
   the solver (``removeFactorIndices``), never a modified factor already in it (GTSAM caches
@@ -85,21 +89,30 @@ class VioBackend:
     """Feed ``add_imu`` with every IMU sample in time order and ``add_frame`` with each feature frame."""
 
     def __init__(self, T_imu_cam: np.ndarray, focal_px: float, *, noise: ImuNoise = ImuNoise(),
-                 settings: BackendSettings = BackendSettings()) -> None:
+                 settings: BackendSettings = BackendSettings(), fisheye: tuple | None = None) -> None:
         import gtsam
 
         self.settings, self.noise = settings, noise
         self._gtsam = gtsam
         self._T_imu_cam = gtsam.Pose3(np.asarray(T_imu_cam, dtype=float))
-        self._K = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)
-        self._pixel_noise = gtsam.noiseModel.Isotropic.Sigma(2, settings.pixel_sd_px / focal_px)
+        # measurements in pixels (a fisheye's own model) or in normalised coordinates (units of 1 / focal)
+        unit = 1.0 if fisheye is not None else 1.0 / focal_px
+        if fisheye is not None:
+            K, D = np.asarray(fisheye[0], float).reshape(3, 3), np.asarray(fisheye[1], float).reshape(-1)
+            self._K = gtsam.Cal3Fisheye(K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2], *D[:4])
+            self._factor = gtsam.SmartProjectionPoseFactorCal3Fisheye
+        else:
+            self._K = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)
+            self._factor = gtsam.SmartProjectionPoseFactorCal3_S2
+        self._pixel_noise = gtsam.noiseModel.Isotropic.Sigma(2, settings.pixel_sd_px * unit)
         self._smart_params = gtsam.SmartProjectionParams(gtsam.LinearizationMode.HESSIAN,
                                                          gtsam.DegeneracyMode.ZERO_ON_DEGENERACY)
         # GTSAM's triangulation calls a track degenerate below this DLT singular value; its default 1 is
         # for pixel measurements, and normalised ones are 1 / focal smaller
-        self._smart_params.setRankTolerance(1.0 / focal_px)
+        self._smart_params.setRankTolerance(unit)
         self._smart_params.setLandmarkDistanceThreshold(settings.landmark_distance_threshold_m)
-        self._smart_params.setDynamicOutlierRejectionThreshold(settings.outlier_px / focal_px)
+        self._smart_params.setDynamicOutlierRejectionThreshold(settings.outlier_px * unit)
+        self._pixels = fisheye is not None
         self._isam = self._new_solver()
         self.failures: list[tuple[int, str]] = []  # (t_ns, why) of each solver failure it recovered from
         self._poses: dict[int, np.ndarray] = {}  # every keyframe's latest estimate (kept once marginalised)
@@ -329,8 +342,11 @@ class VioBackend:
         return np.asarray(self._key_times, np.int64), np.stack([self._poses[k] for k in range(len(self._key_times))])
 
     def _budget(self, frame: FeatureFrame) -> list[tuple[int, np.ndarray]]:
-        """At most ``max_features`` of the frame's tracks: those with a factor first, then the longer-seen."""
-        features = list(zip(frame.ids.tolist(), frame.xy_norm))
+        """At most ``max_features`` of the frame's tracks (those with a factor first, then the longer-seen), each
+        with its measurement in the factors' space (pixels for a fisheye, else normalised coordinates)."""
+        if self._pixels and frame.uv_px is None:
+            raise EstimatorError("a fisheye back end needs each feature frame's pixels (FeatureFrame.uv_px)")
+        features = list(zip(frame.ids.tolist(), frame.uv_px if self._pixels else frame.xy_norm))
         if len(features) <= self.settings.max_features:
             return features
         rank = {t: (t not in self._slots, -len(self._tracks.get(t, ()))) for t, _ in features}
@@ -350,8 +366,7 @@ class VioBackend:
             observations.append((k, xy))
             if len(observations) < self.settings.min_observations:
                 continue
-            factor = self._gtsam.SmartProjectionPoseFactorCal3_S2(self._pixel_noise, self._K, self._T_imu_cam,
-                                                                   self._smart_params)
+            factor = self._factor(self._pixel_noise, self._K, self._T_imu_cam, self._smart_params)
             for key_index, point in observations:
                 factor.add(np.asarray(point, float), _keys(key_index)[0])
             graph.add(factor)

@@ -10,6 +10,10 @@ It reads, from one camera + IMU device (the SLAM rig's ``slam``: ``/slam/imu``, 
 - ``Keypoints`` feature tracks, each frame put on the IMU's time line with the camera-IMU
   calibration's ``t_offset_s`` (``t_imu = t_cam + t_offset_s``, :mod:`calibrate.imu_camera`).
 
+``factors`` chooses the visual factors' space: ``normalised`` (undistorted normalised coordinates,
+the default) or ``fisheye_pixels`` (a fisheye camera's own pixels through GTSAM's ``Cal3Fisheye``).
+On the simulated slam3d session (30 s) the first gives 0.14 m RMS ATE and the second 0.24 m, so
+the default is the first until the fisheye factors are understood.
 ``imu`` names the IMU's noise (:data:`estimate.vio.imu.IMU_PRESETS`: ``adis16448``, ``zr300``).
 ``imu_camera`` names that calibration file (``gazerig calibrate imu-camera``): its
 ``T_<imu>_<cam>`` transform and ``t_offset_s``. Rates do not observe the lever arm, so its
@@ -85,10 +89,13 @@ class VioEstimator(Estimator):
     schemas = ("gazerig.ImuSample", "foxglove.CameraCalibration", "gazerig.Keypoints")
 
     def __init__(self, imu_camera: str = "", device: str = "slam", imu_topic: str = "", features_topic: str = "",
-                 calibration_topic: str = "", imu: str = "adis16448") -> None:
+                 calibration_topic: str = "", imu: str = "adis16448", factors: str = "normalised") -> None:
         from estimate.vio.imu import imu_noise
 
         self.noise = imu_noise(imu)
+        if factors not in ("normalised", "fisheye_pixels"):
+            raise ConfigError(f"factors {factors!r}: 'normalised' or 'fisheye_pixels'")
+        self.fisheye_pixels = factors == "fisheye_pixels"
         if not imu_camera:
             raise ConfigError("the vio estimator needs the camera-IMU calibration: --option vio.imu_camera=FILE "
                               "(from gazerig calibrate imu-camera)")
@@ -108,7 +115,9 @@ class VioEstimator(Estimator):
             if self._calibration is None:
                 self._calibration = record
                 focal = float(np.sqrt(record.K[0] * record.K[4]))
-                self._pipeline = VioPipeline(self.T_imu_cam, focal, noise=self.noise)
+                fisheye = ((np.asarray(record.K, float).reshape(3, 3), np.asarray(record.D, float))
+                           if self.fisheye_pixels and record.distortion_model == "kannala_brandt" else None)
+                self._pipeline = VioPipeline(self.T_imu_cam, focal, noise=self.noise, fisheye=fisheye)
             return []
         if self._pipeline is None:
             if msg.topic == self.features_topic:
@@ -124,7 +133,8 @@ class VioEstimator(Estimator):
         if msg.topic == self.features_topic and isinstance(record, Keypoints):
             t_ns = msg.log_time_ns + int(round(self.t_offset_s * 1e9))
             frame = FeatureFrame(t_ns, np.asarray(record.ids, np.int64),
-                                 normalised_coordinates(record.uv_px, self._calibration))
+                                 normalised_coordinates(record.uv_px, self._calibration),
+                                 np.asarray(record.uv_px, float).reshape(-1, 2))
             state = self._pipeline.add_frame(frame)
             return self._log_lines() + ([] if state is None else self._pose_outputs(state))
         return []

@@ -34,6 +34,7 @@ class FeatureFrame:
     t_ns: int  # on the IMU's clock
     ids: np.ndarray  # (N,) int64 feature track ids
     xy_norm: np.ndarray  # (N, 2) undistorted normalised coordinates
+    uv_px: np.ndarray | None = None  # (N, 2) the pixels they came from, for a back end on the camera's own model
 
 
 @dataclass(frozen=True)

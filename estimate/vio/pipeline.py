@@ -44,10 +44,10 @@ class VioPipeline:
 
     def __init__(self, T_imu_cam: np.ndarray, focal_px: float, *, noise: ImuNoise = ImuNoise(),
                  backend: BackendSettings = BackendSettings(), init: InitSettings = InitSettings(),
-                 settings: PipelineSettings = PipelineSettings()) -> None:
+                 settings: PipelineSettings = PipelineSettings(), fisheye: tuple | None = None) -> None:
         self.T_imu_cam, self.focal_px, self.noise = np.asarray(T_imu_cam, float), float(focal_px), noise
         self.settings, self.init_settings = settings, init
-        self.backend = VioBackend(self.T_imu_cam, self.focal_px, noise=noise, settings=backend)
+        self.backend = VioBackend(self.T_imu_cam, self.focal_px, noise=noise, settings=backend, fisheye=fisheye)
         self.events: list[tuple[int, str]] = []  # (t_ns, what happened) about the start
         self.start_kind = ""  # still | moving, once started
         self._imu: deque = deque()

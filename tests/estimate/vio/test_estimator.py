@@ -87,6 +87,13 @@ def test_the_estimators_options_are_checked(tmp_path, capsys):
     assert "nope" in err and "imu_camera" in err
     assert main(["replay", str(log), "--estimator", "vio", "--option", "imu_camera=x"]) == 2
     assert "ESTIMATOR.KEY=VALUE" in capsys.readouterr().err
+    calibration = tmp_path / "imu_camera.yaml"
+    write_calibration(calibration, calibration_document("imu-camera", inputs={}, values={"t_offset_s": 0.0},
+                                                        transforms=[transform_entry("imu", "cam", np.eye(4))]))
+    for option, words in (("vio.imu=bmi999", "adis16448, zr300"), ("vio.factors=points", "fisheye_pixels")):
+        assert main(["replay", str(log), "--estimator", "vio", "--option", f"vio.imu_camera={calibration}",
+                     "--option", option]) == 2
+        assert words in capsys.readouterr().err
 
 
 @pytest.mark.slow
