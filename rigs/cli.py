@@ -40,21 +40,42 @@ def cli() -> None:
 @click.option("--notes", default="", help="Free text stored in the log.")
 @click.option("--compression", type=click.Choice(["zstd", "lz4", "none"]), default="zstd", show_default=True)
 @click.option("--quiet", is_flag=True, help="No live status table.")
+@click.option("--estimator", "estimator_names", multiple=True,
+              help="Also run this estimator live; its outputs go into the same log (repeatable).")
+@click.option("--option", "estimator_options", multiple=True, metavar="ESTIMATOR.KEY=VALUE",
+              help="A live estimator's option (repeatable).")
 @click.option("--force", is_flag=True, help="Overwrite --out if it exists.")
 def record(rig, simulate, duration_s, out, only, live, live_host, live_port, operator, subject, notes,
-           compression, quiet, force) -> None:
+           compression, quiet, estimator_names, estimator_options, force) -> None:
     """Record RIG (a built-in rig name or a rig YAML) into one MCAP log."""
     from rigs.model import load_rig
     from rigs.recording import default_log_path, record_rig
 
     loaded = load_rig(rig)
+    estimators = _load_estimators(estimator_names, estimator_options)
     out = out or default_log_path(loaded)
     report = record_rig(loaded, out, simulate=simulate, duration_s=duration_s, only=list(only) or None, live=live,
                         live_host=live_host, live_port=live_port, compression=compression, show_status=not quiet,
-                        session_info={"operator": operator, "subject": subject, "notes": notes}, overwrite=force)
+                        session_info={"operator": operator, "subject": subject, "notes": notes}, overwrite=force,
+                        estimators=estimators)
     _print_report(report)
     if report.error is not None:
         raise report.error
+
+
+def _load_estimators(names, options) -> list:
+    """The ``--estimator`` names with their ``--option ESTIMATOR.KEY=VALUE`` settings."""
+    from estimate.registry import load_estimator
+
+    per_estimator: dict[str, dict[str, str]] = {n: {} for n in names}
+    for text in options:
+        key, eq, value = text.partition("=")
+        name, dot, option = key.partition(".")
+        if not (eq and dot and option) or name not in per_estimator:
+            raise click.BadParameter(f"{text!r}: give ESTIMATOR.KEY=VALUE for one of the --estimator names "
+                                     f"({', '.join(names) or 'none given'})", param_hint="--option")
+        per_estimator[name][option] = value
+    return [load_estimator(n, **per_estimator[n]) for n in names]
 
 
 def _print_report(report) -> None:
@@ -120,17 +141,8 @@ def recover(source, target, as_json, force) -> None:
 def replay(log, names, options, out, realtime, force) -> None:
     """Feed LOG in log-time order to estimators and write their outputs to a derived MCAP."""
     from acquire.replay import replay as run_replay
-    from estimate.registry import load_estimator
 
-    per_estimator: dict[str, dict[str, str]] = {n: {} for n in names}
-    for text in options:
-        key, eq, value = text.partition("=")
-        name, dot, option = key.partition(".")
-        if not (eq and dot and option) or name not in per_estimator:
-            raise click.BadParameter(f"{text!r}: give ESTIMATOR.KEY=VALUE for one of the --estimator names "
-                                     f"({', '.join(names)})", param_hint="--option")
-        per_estimator[name][option] = value
-    estimators = [load_estimator(n, **per_estimator[n]) for n in names]
+    estimators = _load_estimators(names, options)
     out = out or log.with_suffix(".derived.mcap")
     report = run_replay(log, estimators, out=out, realtime=realtime, overwrite=force)
     click.echo(f"replayed {report.messages_in} messages through {', '.join(names)}: {report.outputs} outputs "

@@ -32,6 +32,7 @@ def record_rig(
     show_status: bool = True,
     retry: RetryPolicy = RetryPolicy(),
     overwrite: bool = False,
+    estimators: list | None = None,
 ) -> SessionReport:
     """Record ``rig`` into ``out`` until ``duration_s`` passes or SIGINT / SIGTERM arrives."""
     devices = rig.build_devices(simulate=simulate, only=only)
@@ -51,7 +52,8 @@ def record_rig(
         **(session_info or {}),
     }
     session = Session(devices, out, metadata={"session": info}, attachments=attachments,
-                      compression=compression, live=view, retry=retry, overwrite=overwrite)
+                      compression=compression, live=view, retry=retry, overwrite=overwrite,
+                      estimators=estimators or ())
     status = None
     if show_status:
         from rigs.status_view import StatusView

@@ -23,9 +23,13 @@ Versatile Monocular Visual-Inertial State Estimator", IEEE T-RO 34(4), 2018, Sec
 4. **RANSAC** -- outliers between consecutive frames are rejected with an epipolar RANSAC on the
    undistorted normalised coordinates (VINS-Mono's ``rejectWithF``: a fundamental matrix on a
    virtual pinhole at 1 px; here ``cv2.findEssentialMat`` with focal 1 and the threshold
-   ``ransac_px / focal_px``, the calibration being known);
+   ``ransac_px / focal_px``, the calibration being known). OpenCV's ``USAC_ACCURATE`` flavour of
+   RANSAC refits the best sample's model on its inliers (local optimisation): plain ``RANSAC``
+   keeps a five-point sample's noisy model, and on the simulated fisheye it dropped 2-7 % of
+   clean tracks per frame, all 50-75 deg off the axis where the normalised plane stretches
+   (true epipolar errors below 0.2 px); the refit drops about 1 %;
 5. **thinning** -- the surviving tracks, longest tracked first, each claim a disc of
-   ``min_distance_px`` in a mask; a track falling in a disc already claimed is dropped (VINS-Mono's
+   ``min_distance_px`` in a mask; a track within a disc already claimed is dropped (VINS-Mono's
    ``setMask``, which sorts by track count so that long tracks win);
 6. **detection** -- ``cv2.goodFeaturesToTrack`` (Shi-Tomasi, ``quality_level``, ``min_distance_px``)
    tops the tracks up to ``max_features`` on the area the mask leaves free, each new corner a new id.
@@ -129,7 +133,8 @@ class TrackedFrame:
 
 def _check_calibration(calibration: CameraCalibration) -> None:
     if not isinstance(calibration, CameraCalibration):
-        raise ConfigError(f"the front end needs an acquire.messages.CameraCalibration, got {type(calibration).__name__}")
+        raise ConfigError(f"the front end needs an acquire.messages.CameraCalibration, "
+                          f"got {type(calibration).__name__}")
     name = f"camera {calibration.frame_id!r}"
     if calibration.distortion_model not in CAMERA_MODELS:
         raise ConfigError(f"{name}: distortion model {calibration.distortion_model!r}; the front end undistorts "
@@ -190,14 +195,15 @@ def track_forward_backward(previous: np.ndarray, image: np.ndarray, uv_px: np.nd
 
 def epipolar_inliers(xy0: np.ndarray, xy1: np.ndarray, threshold: float) -> np.ndarray:
     """(N,) bool: the point pairs consistent with one relative camera motion, by an essential-matrix
-    RANSAC on normalised coordinates (``cv2.findEssentialMat``, focal 1, principal point 0) with
-    ``threshold`` in normalised units. Fewer than 8 pairs, or no model found: all are kept (there
-    is nothing to judge them by, as in VINS-Mono's ``rejectWithF``)."""
+    RANSAC on normalised coordinates (``cv2.findEssentialMat``, focal 1, principal point 0, its
+    ``USAC_ACCURATE`` RANSAC with local optimisation, module docstring) with ``threshold`` in
+    normalised units. Fewer than 8 pairs, or no model found (a camera at rest gives none): all
+    are kept, there being nothing to judge them by (VINS-Mono's ``rejectWithF`` likewise)."""
     xy0, xy1 = np.asarray(xy0, np.float64).reshape(-1, 2), np.asarray(xy1, np.float64).reshape(-1, 2)
     keep = np.ones(len(xy0), bool)
     if len(xy0) < _MIN_RANSAC_POINTS:
         return keep
-    E, mask = cv2.findEssentialMat(xy0, xy1, focal=1.0, pp=(0.0, 0.0), method=cv2.RANSAC,
+    E, mask = cv2.findEssentialMat(xy0, xy1, focal=1.0, pp=(0.0, 0.0), method=cv2.USAC_ACCURATE,
                                    prob=_RANSAC_CONFIDENCE, threshold=threshold)
     if E is None or mask is None:
         return keep
@@ -223,13 +229,17 @@ def _field_mask(calibration: CameraCalibration, settings: FrontendSettings) -> n
 def _thin(uv_px: np.ndarray, track_lengths: np.ndarray, field: np.ndarray,
           min_distance_px: int) -> tuple[np.ndarray, np.ndarray]:
     """``(keep (N,) bool, mask)``: VINS-Mono's ``setMask``. Longest tracks first (ties: older, i.e.
-    earlier rows), a track is kept where the mask is still free and then blanks a disc of
-    ``min_distance_px`` around itself; ``mask`` is what is left free for new detections."""
+    earlier rows), a track is kept unless it comes closer than ``min_distance_px`` to one kept
+    before it, and then blanks a disc of that radius in ``mask``, which is what is left free for
+    new detections. The distance is tested exactly rather than on the mask (as VINS-Mono does):
+    a disc's rim holds the pixels at exactly ``min_distance_px``, where ``goodFeaturesToTrack``
+    places corners, and testing the mask dropped ~3 % of each batch of new corners a frame later."""
     mask = field.copy()
     keep = np.zeros(len(uv_px), bool)
     for i in np.argsort(-track_lengths, kind="stable"):
         u, v = (int(c) for c in np.round(uv_px[i]))
-        if mask[v, u] == 255:
+        crowded = np.any(np.linalg.norm(uv_px[keep] - uv_px[i], axis=1) < min_distance_px)
+        if field[v, u] == 255 and not crowded:
             keep[i] = True
             cv2.circle(mask, (u, v), min_distance_px, 0, -1)
     return keep, mask
@@ -300,7 +310,8 @@ class FeatureTracker:
     def _check_image(self, image) -> np.ndarray:
         cal = self.calibration
         if not isinstance(image, np.ndarray) or image.ndim != 2 or image.dtype != np.uint8:
-            what = f"{image.dtype} array of shape {image.shape}" if isinstance(image, np.ndarray) else type(image).__name__
+            is_array = isinstance(image, np.ndarray)
+            what = f"{image.dtype} array of shape {image.shape}" if is_array else type(image).__name__
             raise ConfigError(f"camera {cal.frame_id!r}: the front end takes 2-D uint8 grey images, got a {what}")
         if image.shape != (cal.height, cal.width):
             raise ConfigError(f"camera {cal.frame_id!r}: image is {image.shape[1]} x {image.shape[0]} px, the "

@@ -10,11 +10,19 @@ How it starts, without ground truth:
    last frame with its state. Each failed try's reason is kept in :attr:`VioPipeline.events` (once
    per distinct reason in a row), so a log says why the estimate began when it did.
 
-A frame before the start gives no pose; after it every frame is a keyframe of the back end.
+A frame before the start gives no pose. After it, a frame becomes a keyframe of the back end (and
+gives a pose) when it is at least ``min_keyframe_gap_s`` after the last keyframe and moved enough
+from it: VINS-Mono's rule, a mean parallax of ``keyframe_parallax_px`` over the tracks both see, or
+fewer than ``keyframe_track_ratio`` of the last keyframe's tracks left, or ``max_keyframe_gap_s``
+since it. Other frames only pass; the IMU carries the pose between keyframes
+(:meth:`estimate.vio.backend.VioBackend.predict_at`). The defaults keep every frame of a 20 Hz
+camera and every other of a 30 Hz one: on EuRoC's excerpt a 10 px parallax rule (VINS-Mono's)
+costs a third more error (0.030 against 0.020 m RMS ATE) for a fifth of the time.
 """
 
 from __future__ import annotations
 
+import re
 from collections import deque
 from dataclasses import dataclass
 
@@ -37,6 +45,10 @@ class PipelineSettings:
     init_rotation_sd_rad: float = 0.03  # the dynamic start's tilt is good to about a degree
     init_velocity_sd_m_s: float = 0.15  # and its velocity to the scale's ~20 %
     keep_imu_s: float = 10.0  # IMU history kept for the start
+    min_keyframe_gap_s: float = 0.045  # keyframes at most ~22 Hz: every other frame of a 30 Hz camera
+    keyframe_parallax_px: float = 0.0  # VINS-Mono's MIN_PARALLAX is 10; here every frame past the gap counts
+    keyframe_track_ratio: float = 0.5
+    max_keyframe_gap_s: float = 0.1
 
 
 class VioPipeline:
@@ -53,6 +65,7 @@ class VioPipeline:
         self._imu: deque = deque()
         self._frames: deque = deque(maxlen=settings.init_keyframes * settings.init_stride)
         self._static_tried = False
+        self._keyframe: FeatureFrame | None = None  # the back end's last keyframe
 
     @property
     def started(self) -> bool:
@@ -69,7 +82,11 @@ class VioPipeline:
 
     def add_frame(self, frame: FeatureFrame) -> VioState | None:
         if self.started:
-            return self.backend.add_frame(frame)
+            if not self._is_keyframe(frame):
+                return None
+            state = self.backend.add_frame(frame)
+            self._keyframe = frame
+            return state
         self._frames.append(frame)
         if not self._static_tried and self._imu and frame.t_ns - self._imu[0][0] >= self.settings.static_window_s * 1e9:
             self._static_tried = True
@@ -77,6 +94,21 @@ class VioPipeline:
                 return None
         self._start_moving()
         return None
+
+    def _is_keyframe(self, frame: FeatureFrame) -> bool:
+        last, s = self._keyframe, self.settings
+        if last is None:
+            return True
+        gap_s = (frame.t_ns - last.t_ns) * 1e-9
+        if gap_s < s.min_keyframe_gap_s:
+            return False
+        if gap_s >= s.max_keyframe_gap_s:
+            return True
+        _, ia, ib = np.intersect1d(last.ids, frame.ids, return_indices=True)
+        if len(ia) < s.keyframe_track_ratio * len(last.ids) or len(ia) == 0:
+            return True
+        parallax_px = float(np.linalg.norm(frame.xy_norm[ib] - last.xy_norm[ia], axis=1).mean()) * self.focal_px
+        return parallax_px >= s.keyframe_parallax_px
 
     # --- the two starts -------------------------------------------------------------------------
 
@@ -96,7 +128,9 @@ class VioPipeline:
         self.start_kind = "still"
         self._event(start.t_ns, f"started still: gyro bias {np.round(start.gyro_bias_rad_s, 4).tolist()} rad/s")
         for frame in [f for f in self._frames if f.t_ns > start.t_ns]:
-            self.backend.add_frame(frame)  # the frames already here (their poses were not asked for)
+            if self._is_keyframe(frame):  # the frames already here (their poses were not asked for)
+                self.backend.add_frame(frame)
+                self._keyframe = frame
         return True
 
     def _start_moving(self) -> None:
@@ -115,6 +149,7 @@ class VioPipeline:
         self.backend.start(int(init.t_ns[-1]), R, init.gyro_bias_rad_s, position_m=p, velocity_m_s=v,
                            rotation_sd_rad=s.init_rotation_sd_rad, velocity_sd_m_s=s.init_velocity_sd_m_s)
         self._hand_over(int(init.t_ns[-1]))
+        self._keyframe = window[-1]
         self.start_kind = "moving"
         self._event(int(init.t_ns[-1]), f"started moving: scale {init.scale:.3f} m per SfM unit, gravity "
                                         f"{init.gravity_norm_before_refinement_m_s2:.2f} m/s^2 before refinement")
@@ -127,5 +162,10 @@ class VioPipeline:
         self._imu.clear()
 
     def _event(self, t_ns: int, what: str) -> None:
-        if not self.events or self.events[-1][1] != what:
+        """Keep ``what`` unless the last event said the same but for its numbers."""
+        if not self.events or _words(self.events[-1][1]) != _words(what):
             self.events.append((t_ns, what))
+
+
+def _words(text: str) -> str:
+    return re.sub(r"[-+]?\d[\d.e+-]*", "#", text)

@@ -131,4 +131,5 @@ def test_the_slam3d_rigs_head_pose_from_a_simulated_session(tmp_path):
                                     [t for t, _ in head], [(T @ T_head_imu)[:3, 3] for _, T in head])
     print(f"slam3d simulated, 30 s: {len(poses)} poses from {(poses[0].t_ns - head[0][0]) * 1e-9:.1f} s, "
           f"RMS ATE {ate.rmse_m:.3f} m")
-    assert len(poses) > 500 and ate.rmse_m < 0.25  # the paper's VINS-Mono: 8.4 +- 5.9 cm against OptiTrack
+    # keyframes at 15 Hz (every other frame of the 30 Hz camera) from the start at ~8.6 s on
+    assert len(poses) > 300 and ate.rmse_m < 0.2  # the paper's VINS-Mono: 8.4 +- 5.9 cm against OptiTrack
