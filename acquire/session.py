@@ -115,6 +115,10 @@ class _Item:
 
 
 _STOP = object()
+_STOP_ESTIMATORS = object()  # through the writer's queue, so the estimators get every message before it
+#: Messages the live estimators may lag behind the writer before the newest are dropped for them (only
+#: for them: the log keeps every message).
+ESTIMATOR_BACKLOG = 20_000
 
 
 class Session:
@@ -152,7 +156,10 @@ class Session:
             device.clock = self.clock
         self.retry = retry
         self.live = live
-        self.estimators = list(estimators)  # acquire.replay.Estimator objects, fed live by the writer
+        self.estimators = list(estimators)  # acquire.replay.Estimator objects, fed live on their own thread
+        self._estimator_queue: queue.Queue | None = None
+        self._estimator_thread: threading.Thread | None = None
+        self.estimator_drops = 0  # messages the live estimators missed (they fell too far behind)
         self._metadata = metadata or {}
         self._attachments = list(attachments)
         self._writer = writer_factory(self.path, compression=compression, chunk_size=chunk_size,
@@ -202,6 +209,11 @@ class Session:
         self._write_session_metadata()
         for estimator in self.estimators:
             estimator.start(self._metadata)
+        if self.estimators:  # on their own thread: a slow estimator must not hold up the disk
+            self._estimator_queue = queue.Queue(maxsize=ESTIMATOR_BACKLOG)
+            self._estimator_thread = threading.Thread(target=self._estimator_loop, name="gazerig-estimators",
+                                                      daemon=True)
+            self._estimator_thread.start()
         writer = threading.Thread(target=self._writer_loop, name="gazerig-writer", daemon=True)
         writer.start()
         self._writer_thread = writer
@@ -234,6 +246,12 @@ class Session:
         for device in self.devices:
             self._log_clock(device.name, self.stopped_ns)
         self._log(LogLevel.INFO, "session stopped")
+        if self._estimator_thread is not None:  # let the estimators catch up; their outputs reach the writer
+            self._queue.put(_STOP_ESTIMATORS)
+            self._estimator_thread.join(timeout=120.0)
+            if self._estimator_thread.is_alive():
+                self._log(LogLevel.ERROR, "the live estimators did not catch up within 120 s of the stop; the log "
+                          "closes without their last outputs (replay the log to get them all)", name="estimators")
         self._queue.put(_STOP)  # the writer never dies (see _writer_loop), so this cannot block for long
         self._writer_thread.join()
         for estimator in list(self.estimators):
@@ -435,6 +453,9 @@ class Session:
                 continue
             if item is _STOP:
                 return
+            if item is _STOP_ESTIMATORS:
+                self._estimator_queue.put(_STOP)  # after every message handed to them
+                continue
             with self._queued_lock:
                 self._queued_bytes -= len(item.data)
             if self.error is not None:
@@ -454,11 +475,25 @@ class Session:
                 except Exception as exc:
                     self._log(LogLevel.ERROR, f"live view stopped: {type(exc).__name__}: {exc}", name="live")
                     self.live = None
-            if self.estimators:
-                self._feed_estimators(item)
+            if self.estimators and any(e.wants(item.topic, item.codec.schema_name) for e in self.estimators):
+                self._hand_to_estimators(item)
+
+    def _hand_to_estimators(self, item: _Item) -> None:
+        try:
+            self._estimator_queue.put_nowait(item)
+        except queue.Full:
+            self.estimator_drops += 1
+            if self.estimator_drops == 1:
+                self._log(LogLevel.WARNING, f"the live estimators fell {ESTIMATOR_BACKLOG} messages behind; they "
+                          f"miss messages from now on (all are in the log: replay it for the full estimate)",
+                          name="estimators")
+
+    def _estimator_loop(self) -> None:
+        while (item := self._estimator_queue.get()) is not _STOP:
+            self._feed_estimators(item)
 
     def _feed_estimators(self, item: _Item) -> None:
-        """Run the live estimators on one message, as replay would, and log what they return."""
+        """Run the live estimators on one message, as replay would; their outputs join the writer's queue."""
         wanting = [e for e in self.estimators if e.wants(item.topic, item.codec.schema_name)]
         if not wanting:
             return
@@ -473,7 +508,9 @@ class Session:
                 self._log(LogLevel.ERROR, f"estimator {estimator.name or type(estimator).__name__} failed on "
                           f"{item.topic} and was stopped: {type(exc).__name__}: {exc}", name="estimators")
                 continue
-            self._write_outputs(outputs)
+            now = self.clock.now_ns()
+            for topic, record in outputs:
+                self._enqueue(topic, record, int(getattr(record, "t_ns", now)), now, 0, "estimators")
 
     def _write_outputs(self, outputs) -> None:
         for topic, record in outputs:

@@ -7,8 +7,10 @@ It reads, from one camera + IMU device (the SLAM rig's ``slam``: ``/slam/imu``, 
 - the camera's ``CameraCalibration`` (``plumb_bob`` or ``kannala_brandt``), to undistort the
   tracked features' pixels into normalised coordinates (``cv2.undistortPoints`` /
   ``cv2.fisheye.undistortPoints``);
-- ``Keypoints`` feature tracks, each frame put on the IMU's time line with the camera-IMU
-  calibration's ``t_offset_s`` (``t_imu = t_cam + t_offset_s``, :mod:`calibrate.imu_camera`).
+- ``Keypoints`` feature tracks (``source=features``, a tracker's output) or the camera's images,
+  tracked here by :mod:`estimate.vio.frontend` (``source=images``, ``/slam/image``); each frame put
+  on the IMU's time line with the camera-IMU calibration's ``t_offset_s``
+  (``t_imu = t_cam + t_offset_s``, :mod:`calibrate.imu_camera`).
 
 ``factors`` chooses the visual factors' space: ``normalised`` (undistorted normalised coordinates,
 the default) or ``fisheye_pixels`` (a fisheye camera's own pixels through GTSAM's ``Cal3Fisheye``).
@@ -31,12 +33,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from acquire.errors import ConfigError, EstimatorError
 from acquire.log_reader import LogMessage
-from acquire.messages import CameraCalibration, FrameTransform, ImuSample, Keypoints, LogLevel, LogLine
+from acquire.messages import CameraCalibration, FrameTransform, Image, ImuSample, Keypoints, LogLevel, LogLine
 from acquire.replay import Estimator, Output
 from estimate.vio.inputs import FeatureFrame
 from estimate.vio.pipeline import VioPipeline
@@ -86,13 +89,17 @@ class VioEstimator(Estimator):
 
     name = "vio"
     description = "camera features + IMU -> head poses (/vio/pose, /tf), GTSAM visual-inertial odometry"
-    schemas = ("gazerig.ImuSample", "foxglove.CameraCalibration", "gazerig.Keypoints")
+    schemas = ("gazerig.ImuSample", "foxglove.CameraCalibration", "gazerig.Keypoints", "foxglove.RawImage")
 
     def __init__(self, imu_camera: str = "", device: str = "slam", imu_topic: str = "", features_topic: str = "",
-                 calibration_topic: str = "", imu: str = "adis16448", factors: str = "normalised") -> None:
+                 calibration_topic: str = "", imu: str = "adis16448", factors: str = "normalised",
+                 source: str = "features", image_topic: str = "") -> None:
         from estimate.vio.imu import imu_noise
 
         self.noise = imu_noise(imu)
+        if source not in ("features", "images"):
+            raise ConfigError(f"source {source!r}: 'features' (a tracker's Keypoints) or 'images' (track them here)")
+        self.source = source
         if factors not in ("normalised", "fisheye_pixels"):
             raise ConfigError(f"factors {factors!r}: 'normalised' or 'fisheye_pixels'")
         self.fisheye_pixels = factors == "fisheye_pixels"
@@ -103,7 +110,10 @@ class VioEstimator(Estimator):
         self.imu_topic = imu_topic or f"/{device}/imu"
         self.features_topic = features_topic or f"/{device}/features"
         self.calibration_topic = calibration_topic or f"/{device}/calibration"
-        self.topics = (self.imu_topic, self.features_topic, self.calibration_topic)
+        self.image_topic = image_topic or f"/{device}/image"
+        self.topics = (self.imu_topic, self.features_topic if source == "features" else self.image_topic,
+                       self.calibration_topic)
+        self._tracker = None  # the front end, for source=images
         self._calibration: CameraCalibration | None = None
         self._pipeline: VioPipeline | None = None
         self._reported = (0, 0)  # pipeline events and solver failures already logged
@@ -118,11 +128,15 @@ class VioEstimator(Estimator):
                 fisheye = ((np.asarray(record.K, float).reshape(3, 3), np.asarray(record.D, float))
                            if self.fisheye_pixels and record.distortion_model == "kannala_brandt" else None)
                 self._pipeline = VioPipeline(self.T_imu_cam, focal, noise=self.noise, fisheye=fisheye)
+                if self.source == "images":
+                    from estimate.vio.frontend import FeatureTracker
+
+                    self._tracker = FeatureTracker(record)
             return []
         if self._pipeline is None:
-            if msg.topic == self.features_topic:
-                raise EstimatorError(f"features on {self.features_topic} before any camera calibration on "
-                                     f"{self.calibration_topic}: the VIO cannot undistort them")
+            if msg.topic in (self.features_topic, self.image_topic) and msg.topic != self.imu_topic:
+                raise EstimatorError(f"{msg.topic} before any camera calibration on {self.calibration_topic}: the "
+                                     f"VIO cannot undistort its features")
             return []
         if msg.topic == self.imu_topic and isinstance(record, ImuSample):
             self._pipeline.add_imu(msg.log_time_ns, record.gyro_rad_s, record.accel_m_s2)
@@ -130,14 +144,18 @@ class VioEstimator(Estimator):
                 return []
             T, _ = self._pipeline.backend.predict_at(msg.log_time_ns)
             return [("/vio/imu_pose", self._transform(msg.log_time_ns, T))]
-        if msg.topic == self.features_topic and isinstance(record, Keypoints):
-            t_ns = msg.log_time_ns + int(round(self.t_offset_s * 1e9))
+        t_ns = msg.log_time_ns + int(round(self.t_offset_s * 1e9))  # the frame on the IMU's time line
+        if self.source == "features" and msg.topic == self.features_topic and isinstance(record, Keypoints):
             frame = FeatureFrame(t_ns, np.asarray(record.ids, np.int64),
                                  normalised_coordinates(record.uv_px, self._calibration),
                                  np.asarray(record.uv_px, float).reshape(-1, 2))
-            state = self._pipeline.add_frame(frame)
-            return self._log_lines() + ([] if state is None else self._pose_outputs(state))
-        return []
+        elif self.source == "images" and msg.topic == self.image_topic and isinstance(record, Image):
+            grey = record.pixels if record.pixels.ndim == 2 else cv2.cvtColor(record.pixels, cv2.COLOR_RGB2GRAY)
+            frame = self._tracker.track(t_ns, grey).as_feature_frame()
+        else:
+            return []
+        state = self._pipeline.add_frame(frame)
+        return self._log_lines() + ([] if state is None else self._pose_outputs(state))
 
     def _pose_outputs(self, state) -> list[Output]:
         self._last_keyframe_ns = state.t_ns

@@ -10,7 +10,7 @@ from acquire.errors import DiskFullError
 from acquire.log_reader import LogReader
 from acquire.log_stats import summarize
 from acquire.log_writer import LogWriter
-from acquire.messages import DeviceState, ImuSample
+from acquire.messages import DeviceState, ImuSample, LogLevel, LogLine
 from acquire.session import RetryPolicy, Session
 from acquire.sim_device import SimulatedImu, SimulatedImuSettings, gyro_at
 
@@ -301,3 +301,53 @@ def test_the_duration_counts_from_the_first_open_however_slow(tmp_path, monkeypa
     assert samples, "recorded after the slow open, not an empty file"
     span_s = (samples[-1].log_time_ns - samples[0].log_time_ns) / 1e9
     assert span_s > 0.3, "the 0.5 s ran after the open, not during it"
+
+
+class _Slow:
+    """Takes 5 ms a message (slower than a 200 Hz IMU gives them) and echoes each as a log line."""
+
+    name = "slow"
+
+    def __init__(self):
+        self.seen = 0
+
+    def wants(self, topic, schema_name):
+        return topic == "/imu0/imu"
+
+    def start(self, metadata):
+        pass
+
+    def process(self, msg):
+        time.sleep(0.005)
+        self.seen += 1
+        return [("/slow/echo", LogLine(msg.log_time_ns, LogLevel.INFO, f"{self.seen}", "slow"))]
+
+    def finish(self):
+        return []
+
+
+def test_a_slow_live_estimator_catches_up_at_the_stop_on_its_own_thread(tmp_path):
+    path = tmp_path / "s.mcap"
+    estimator = _Slow()
+    report = Session([_imu("imu0", rate_hz=400.0)], path, estimators=[estimator]).run(0.5)
+    assert report.ok
+    with LogReader(path) as r:
+        samples = list(r.messages("/imu0/imu"))
+        echoes = list(r.records("/slow/echo"))
+    assert estimator.seen == len(samples) == len(echoes)  # nothing the estimator lagged behind on was lost
+    assert [e.t_ns for e in echoes] == [m.log_time_ns for m in samples]
+
+
+def test_estimators_too_far_behind_miss_messages_but_the_log_keeps_them(tmp_path, monkeypatch):
+    import acquire.session as session_module
+
+    monkeypatch.setattr(session_module, "ESTIMATOR_BACKLOG", 5)
+    path = tmp_path / "s.mcap"
+    estimator = _Slow()
+    session = Session([_imu("imu0", rate_hz=400.0)], path, estimators=[estimator])
+    assert session.run(0.5).ok
+    with LogReader(path) as r:
+        samples = list(r.messages("/imu0/imu"))
+        lines = [line.message for line in r.records("/log")]
+    assert session.estimator_drops > 0 and estimator.seen + session.estimator_drops == len(samples)
+    assert any("fell 5 messages behind" in line for line in lines)
