@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from estimate.trajectory_error import absolute_trajectory_error  # noqa: E402
 from estimate.vio.backend import VioBackend  # noqa: E402
 from estimate.vio.imu import ImuNoise, preintegration_params, static_start  # noqa: E402
-from estimate.vio.inputs import read_eqvio_csv  # noqa: E402
+from estimate.vio.inputs import feed, read_eqvio_csv  # noqa: E402
 
 CAMERA_HZ = 20.0
 GROUND_TRUTH = ROOT.parent / "shared" / "data" / "euroc" / "V1_01_easy_groundtruth.csv"
@@ -49,15 +49,8 @@ def main() -> None:
 
     backend = VioBackend(inputs.T_imu_cam, inputs.focal_px)
     backend.start(start.t_ns, start.R_world_imu, start.gyro_bias_rad_s)
-    states, i = [], 0
     began = time.perf_counter()
-    for frame in inputs.frames:
-        if frame.t_ns <= start.t_ns:
-            continue
-        while i < len(inputs.t_imu_ns) and inputs.t_imu_ns[i] <= frame.t_ns:
-            backend.add_imu(inputs.t_imu_ns[i], inputs.gyro_rad_s[i], inputs.accel_m_s2[i])
-            i += 1
-        states.append(backend.add_frame(frame))
+    states = feed(inputs, backend, after_ns=start.t_ns)
     vio_s = time.perf_counter() - began
     rate = len(states) / vio_s
     print(f"back end: {len(states)} keyframes in {vio_s:.2f} s = {rate:.0f} keyframes/s, "

@@ -29,7 +29,9 @@ a linear prior on the rest), so the cost per keyframe stays bounded however long
 Each keyframe is one update. A track enters once it has ``min_observations`` keyframes; its
 factor spans at most ``max_track_keyframes`` keyframes and half the window, then stays in the
 solver as it is while the track goes on in a new factor (no observation in both, so none counts
-twice). A factor that is replaced therefore never touches a marginalised keyframe.
+twice). A factor that is replaced therefore never touches a marginalised keyframe. When GTSAM
+still fails an update (an indeterminate system), a new solver starts from the IMU's prediction
+for that keyframe with looser priors and new tracks, and the failure is kept in ``failures``.
 """
 
 from __future__ import annotations
@@ -64,8 +66,8 @@ class BackendSettings:
     still_gyro_rad_s: float = 0.02  # the interval's mean bias-corrected rate
     still_accel_m_s2: float = 0.15  # the interval's mean specific force's norm from gravity
     relinearize_threshold: float = 0.05
-    window_s: float | None = 4.0
-    extra_iterations: int = 1  # solver updates without new factors after each keyframe's  # the fixed-lag smoother's window; None keeps every keyframe (plain ISAM2)
+    window_s: float | None = 4.0  # the fixed-lag smoother's window; None keeps every keyframe (plain ISAM2)
+    extra_iterations: int = 1  # solver updates without new factors after each keyframe's
 
 
 @dataclass(frozen=True)

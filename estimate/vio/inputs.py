@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from acquire.errors import ConfigError
 from acquire.frames import make_transform
 
-__all__ = ["FeatureFrame", "VioInputs", "read_eqvio_csv"]
+__all__ = ["FeatureFrame", "VioInputs", "read_eqvio_csv", "feed"]
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,24 @@ class VioInputs:
             raise ConfigError("VIO inputs: gyro and accel are (M, 3) for M IMU times")
         if any(b.t_ns <= a.t_ns for a, b in zip(self.frames, self.frames[1:])):
             raise ConfigError("VIO inputs: feature frames must be in increasing time order")
+
+
+def feed(inputs: VioInputs, estimator, *, after_ns: int | None = None, from_frame: int = 0) -> list:
+    """Give ``estimator`` (a back end or pipeline: ``add_imu`` / ``add_frame``) the inputs in time order:
+    before each frame (from ``from_frame``, later than ``after_ns``) the IMU samples up to it. What
+    ``add_frame`` returned, None left out."""
+    frames = [f for f in inputs.frames[from_frame:] if after_ns is None or f.t_ns > after_ns]
+    if not frames:
+        return []
+    i = int(np.searchsorted(inputs.t_imu_ns, frames[0].t_ns - 100_000_000 if after_ns is None else after_ns))
+    out = []
+    for frame in frames:
+        while i < len(inputs.t_imu_ns) and inputs.t_imu_ns[i] <= frame.t_ns:
+            estimator.add_imu(inputs.t_imu_ns[i], inputs.gyro_rad_s[i], inputs.accel_m_s2[i])
+            i += 1
+        if (result := estimator.add_frame(frame)) is not None:
+            out.append(result)
+    return out
 
 
 def read_eqvio_csv(path: str | Path) -> VioInputs:

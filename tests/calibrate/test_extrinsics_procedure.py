@@ -117,14 +117,6 @@ def test_rig_mistakes_are_one_line_errors(session, tmp_path, capsys):
     assert "missing --board" in capsys.readouterr().err
 
 
-@pytest.fixture
-def chessboard(shared_data):
-    folder = shared_data / "chessboard"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
-    return folder
-
-
 @pytest.mark.external
 def test_the_stereo_extrinsic_is_consistent_across_views(chessboard, tmp_path, capsys):
     out = tmp_path / "stereo.yaml"

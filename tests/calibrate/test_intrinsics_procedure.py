@@ -10,14 +10,6 @@ from calibrate.files import read_calibration
 from rigs.cli import main
 
 
-@pytest.fixture
-def chessboard(shared_data):
-    folder = shared_data / "chessboard"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} is absent")
-    return folder
-
-
 @pytest.mark.external
 def test_intrinsics_of_the_left_camera_with_its_report(chessboard, tmp_path, capsys):
     out, report = tmp_path / "left.yaml", tmp_path / "report"

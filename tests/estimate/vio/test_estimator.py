@@ -96,56 +96,16 @@ def test_the_estimators_options_are_checked(tmp_path, capsys):
         assert words in capsys.readouterr().err
 
 
-@pytest.mark.slow
-def test_the_slam3d_rigs_head_pose_from_a_simulated_session(tmp_path):
-    """The simulated SLAM 3D gaze session (drivers.sim.slam3d: the subject stands, turns the head, walks; the
-    fisheye's feature tracks at 30 Hz, the ZR300-like IMU at 200 Hz): no still start (the head sways), so the
-    estimate starts once the subject walks, and follows the head from there."""
+def simulated_session(tmp_path, scenario: str, duration_s: float):
+    """A simulated slam3d session's log, its imu-camera calibration file (the simulated mounting and time
+    offset: what gazerig calibrate imu-camera and the mounting drawing give) and the IMU's true positions."""
     import json
 
     from acquire.frames import transform_from_pos_quat
     from drivers.sim.catalog import simulate_session
 
-    log = tmp_path / "slam3d.mcap"
-    simulate_session("slam3d", log, seed=0, duration_s=30.0)
-    with LogReader(log) as reader:
-        truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
-        head = [(msg.log_time_ns, transform_from_pos_quat(msg.record.translation_m, msg.record.quat_xyzw))
-                for msg in reader.messages(["/gt/head"])]
-    mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
-    calibration = tmp_path / "slam_camera_imu.yaml"  # what gazerig calibrate imu-camera and the drawing give
-    write_calibration(calibration, calibration_document(
-        "imu-camera", inputs={"source": "the simulated mounting"},
-        transforms=[transform_entry("slam_imu", "slam_cam", np.linalg.inv(mounting["T_slam_cam_slam_imu"]))],
-        values={"t_offset_s": -truth["slam_camera"]["camera_imu_time_offset_s"]}))
-    out = tmp_path / "vio.mcap"
-    assert main(["replay", str(log), "--estimator", "vio", "--option", f"vio.imu_camera={calibration}",
-                 "--option", "vio.imu=zr300", "--out", str(out)]) == 0
-    with LogReader(out) as reader:
-        poses = [msg.record for msg in reader.messages(["/vio/pose"])]
-        lines = [msg.record for msg in reader.messages(["/vio/log"])]
-    assert any(line.message.startswith("started moving") for line in lines)
-    assert not any("restarted" in line.message for line in lines)
-    T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
-    ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses],
-                                    [t for t, _ in head], [(T @ T_head_imu)[:3, 3] for _, T in head])
-    print(f"slam3d simulated, 30 s: {len(poses)} poses from {(poses[0].t_ns - head[0][0]) * 1e-9:.1f} s, "
-          f"RMS ATE {ate.rmse_m:.3f} m")
-    # keyframes at 15 Hz (every other frame of the 30 Hz camera) from the start at ~8.6 s on
-    assert len(poses) > 300 and ate.rmse_m < 0.2  # the paper's VINS-Mono: 8.4 +- 5.9 cm against OptiTrack
-
-
-@pytest.mark.slow
-def test_the_head_pose_from_the_fisheye_images_themselves(tmp_path):
-    """``source=images``: the front end tracks the rendered 30 Hz fisheye images (drivers.sim's slam3d_images),
-    the back end takes its tracks; the same start and about the accuracy of the simulated tracks."""
-    import json
-
-    from acquire.frames import transform_from_pos_quat
-    from drivers.sim.catalog import simulate_session
-
-    log = tmp_path / "slam3d_images.mcap"
-    simulate_session("slam3d_images", log, seed=0, duration_s=16.0)
+    log = tmp_path / f"{scenario}.mcap"
+    simulate_session(scenario, log, seed=0, duration_s=duration_s)
     with LogReader(log) as reader:
         truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
         head = [(msg.log_time_ns, transform_from_pos_quat(msg.record.translation_m, msg.record.quat_xyzw))
@@ -156,15 +116,42 @@ def test_the_head_pose_from_the_fisheye_images_themselves(tmp_path):
         "imu-camera", inputs={"source": "the simulated mounting"},
         transforms=[transform_entry("slam_imu", "slam_cam", np.linalg.inv(mounting["T_slam_cam_slam_imu"]))],
         values={"t_offset_s": -truth["slam_camera"]["camera_imu_time_offset_s"]}))
-    out = tmp_path / "vio.mcap"
-    assert main(["replay", str(log), "--estimator", "vio", "--option", f"vio.imu_camera={calibration}",
-                 "--option", "vio.imu=zr300", "--option", "vio.source=images", "--out", str(out)]) == 0
-    with LogReader(out) as reader:
-        poses = [msg.record for msg in reader.messages(["/vio/pose"])]
-        lines = [msg.record.message for msg in reader.messages(["/vio/log"])]
-    assert any(line.startswith("started moving") for line in lines) and not any("restarted" in x for x in lines)
     T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
-    ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses],
-                                    [t for t, _ in head], [(T @ T_head_imu)[:3, 3] for _, T in head])
+    return log, calibration, ([t for t, _ in head], [(T @ T_head_imu)[:3, 3] for _, T in head])
+
+
+def replay_vio(log, calibration, out, *options):
+    """``gazerig replay LOG --estimator vio`` with the ZR300's noise; the poses and the log lines."""
+    args = ["replay", str(log), "--estimator", "vio", "--option", f"vio.imu_camera={calibration}",
+            "--option", "vio.imu=zr300", *[x for o in options for x in ("--option", o)], "--out", str(out)]
+    assert main(args) == 0
+    with LogReader(out) as reader:
+        return ([msg.record for msg in reader.messages(["/vio/pose"])],
+                [msg.record.message for msg in reader.messages(["/vio/log"])])
+
+
+@pytest.mark.slow
+def test_the_slam3d_rigs_head_pose_from_a_simulated_session(tmp_path):
+    """The simulated SLAM 3D gaze session (drivers.sim.slam3d: the subject stands, turns the head, walks; the
+    fisheye's feature tracks at 30 Hz, the ZR300-like IMU at 200 Hz): no still start (the head sways), so the
+    estimate starts once the subject walks, and follows the head from there."""
+    log, calibration, (t_true, p_true) = simulated_session(tmp_path, "slam3d", 30.0)
+    poses, lines = replay_vio(log, calibration, tmp_path / "vio.mcap")
+    assert any(line.startswith("started moving") for line in lines) and not any("restarted" in x for x in lines)
+    ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses], t_true, p_true)
+    print(f"slam3d simulated, 30 s: {len(poses)} poses from {(poses[0].t_ns - t_true[0]) * 1e-9:.1f} s, "
+          f"RMS ATE {ate.rmse_m:.3f} m")
+    # keyframes at 15 Hz (every other frame of the 30 Hz camera) from the start at ~8.6 s on
+    assert len(poses) > 300 and ate.rmse_m < 0.2  # the paper's VINS-Mono: 8.4 +- 5.9 cm against OptiTrack
+
+
+@pytest.mark.slow
+def test_the_head_pose_from_the_fisheye_images_themselves(tmp_path):
+    """``source=images``: the front end tracks the rendered 30 Hz fisheye images (drivers.sim's slam3d_images),
+    the back end takes its tracks; the same start and about the accuracy of the simulated tracks."""
+    log, calibration, (t_true, p_true) = simulated_session(tmp_path, "slam3d_images", 16.0)
+    poses, lines = replay_vio(log, calibration, tmp_path / "vio.mcap", "vio.source=images")
+    assert any(line.startswith("started moving") for line in lines) and not any("restarted" in x for x in lines)
+    ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses], t_true, p_true)
     print(f"slam3d images, 16 s: {len(poses)} poses, RMS ATE {ate.rmse_m:.3f} m")
     assert len(poses) > 100 and ate.rmse_m < 0.3  # 0.18 m, against 0.14 m from the simulated tracks

@@ -18,7 +18,7 @@ import pytest
 from estimate.trajectory_error import absolute_trajectory_error
 from estimate.vio.backend import VioBackend
 from estimate.vio.imu import static_start
-from estimate.vio.inputs import read_eqvio_csv
+from estimate.vio.inputs import feed, read_eqvio_csv
 
 
 def eqvio_path():
@@ -56,14 +56,7 @@ def test_vio_beats_the_published_figures_on_the_excerpt(inputs, truth):
     assert np.allclose(start.gyro_bias_rad_s, truth[0, 11:14], atol=2e-3)
     backend = VioBackend(inputs.T_imu_cam, inputs.focal_px)
     backend.start(start.t_ns, start.R_world_imu, start.gyro_bias_rad_s)
-    states, i = [], 0
-    for frame in inputs.frames:
-        if frame.t_ns <= start.t_ns:
-            continue
-        while i < len(inputs.t_imu_ns) and inputs.t_imu_ns[i] <= frame.t_ns:
-            backend.add_imu(inputs.t_imu_ns[i], inputs.gyro_rad_s[i], inputs.accel_m_s2[i])
-            i += 1
-        states.append(backend.add_frame(frame))
+    states = feed(inputs, backend, after_ns=start.t_ns)
     assert len(states) == 561 and sum(s.still for s in states) > 30  # most of the rest before take-off is seen still
     assert backend.keyframes_in_solver <= 4.0 * 20 + 2  # the 4 s window at 20 Hz: older keyframes marginalised
     t_gt, p_gt = truth[:, 0].astype(np.int64), truth[:, 1:4]
@@ -83,14 +76,7 @@ def test_a_start_in_flight_initialises_like_vins_mono(inputs, truth):
 
     pipeline = VioPipeline(inputs.T_imu_cam, inputs.focal_px)
     first = inputs.frames[150]
-    i = int(np.searchsorted(inputs.t_imu_ns, first.t_ns - 100_000_000))
-    states = []
-    for frame in inputs.frames[150:]:
-        while i < len(inputs.t_imu_ns) and inputs.t_imu_ns[i] <= frame.t_ns:
-            pipeline.add_imu(inputs.t_imu_ns[i], inputs.gyro_rad_s[i], inputs.accel_m_s2[i])
-            i += 1
-        if (state := pipeline.add_frame(frame)) is not None:
-            states.append(state)
+    states = feed(inputs, pipeline, from_frame=150)  # the IMU from 0.1 s before that frame
     assert pipeline.start_kind == "moving" and len(states) > 300
     reasons = [what for _, what in pipeline.events]
     assert any(r.startswith("no static start") for r in reasons) and reasons[-1].startswith("started moving")
