@@ -118,6 +118,7 @@ class VioEstimator(Estimator):
         self._pipeline: VioPipeline | None = None
         self._reported = (0, 0)  # pipeline events and solver failures already logged
         self._last_keyframe_ns = 0
+        self._failures: list = []  # the back end's failure list that _reported counts in
 
     def process(self, msg: LogMessage) -> list[Output]:
         record = msg.record
@@ -169,6 +170,8 @@ class VioEstimator(Estimator):
     def _log_lines(self) -> list[Output]:
         events, failures = self._pipeline.events, self._pipeline.backend.failures
         seen_events, seen_failures = self._reported
+        if failures is not self._failures:  # a new back end after lost tracking: its own list
+            self._failures, seen_failures = failures, 0
         out = [("/vio/log", LogLine(t, LogLevel.INFO, what, name="vio")) for t, what in events[seen_events:]]
         out += [("/vio/log", LogLine(t, LogLevel.WARNING, f"solver restarted after: {why}", name="vio"))
                 for t, why in failures[seen_failures:]]

@@ -15,7 +15,12 @@ gives a pose) when it is at least ``min_keyframe_gap_s`` after the last keyframe
 from it: VINS-Mono's rule, a mean parallax of ``keyframe_parallax_px`` over the tracks both see, or
 fewer than ``keyframe_track_ratio`` of the last keyframe's tracks left, or ``max_keyframe_gap_s``
 since it. Other frames only pass; the IMU carries the pose between keyframes
-(:meth:`estimate.vio.backend.VioBackend.predict_at`). The defaults keep every frame of a 20 Hz
+(:meth:`estimate.vio.backend.VioBackend.predict_at`). When the keyframes see fewer than
+``lost_features`` features for ``lost_after_s`` (the camera covered, a blank wall), tracking is
+lost: the back end is dropped, the event logged, and the start above runs again on what follows
+(in a new world frame: VIO cannot tie it to the old one without the room's anchor).
+
+The defaults keep every frame of a 20 Hz
 camera and every other of a 30 Hz one: on EuRoC's excerpt a 10 px parallax rule (VINS-Mono's)
 costs a third more error (0.030 against 0.020 m RMS ATE) for a fifth of the time.
 """
@@ -49,6 +54,8 @@ class PipelineSettings:
     keyframe_parallax_px: float = 0.0  # VINS-Mono's MIN_PARALLAX is 10; here every frame past the gap counts
     keyframe_track_ratio: float = 0.5
     max_keyframe_gap_s: float = 0.1
+    lost_features: int = 8  # a keyframe with fewer tracked features than this has lost the view ...
+    lost_after_s: float = 1.0  # ... and after this long of it the estimate starts again
 
 
 class VioPipeline:
@@ -59,13 +66,17 @@ class VioPipeline:
                  settings: PipelineSettings = PipelineSettings(), fisheye: tuple | None = None) -> None:
         self.T_imu_cam, self.focal_px, self.noise = np.asarray(T_imu_cam, float), float(focal_px), noise
         self.settings, self.init_settings = settings, init
-        self.backend = VioBackend(self.T_imu_cam, self.focal_px, noise=noise, settings=backend, fisheye=fisheye)
+        self._new_backend = lambda: VioBackend(self.T_imu_cam, self.focal_px, noise=noise, settings=backend,
+                                               fisheye=fisheye)
+        self.backend = self._new_backend()
+        self.restarts = 0  # times tracking was lost and the estimate started again
         self.events: list[tuple[int, str]] = []  # (t_ns, what happened) about the start
         self.start_kind = ""  # still | moving, once started
         self._imu: deque = deque()
         self._frames: deque = deque(maxlen=settings.init_keyframes * settings.init_stride)
         self._static_tried = False
         self._keyframe: FeatureFrame | None = None  # the back end's last keyframe
+        self._lost_since: int | None = None  # the first keyframe of a run with too few features
 
     @property
     def started(self) -> bool:
@@ -84,6 +95,8 @@ class VioPipeline:
         if self.started:
             if not self._is_keyframe(frame):
                 return None
+            if self._lost(frame):
+                return None
             state = self.backend.add_frame(frame)
             self._keyframe = frame
             return state
@@ -94,6 +107,24 @@ class VioPipeline:
                 return None
         self._start_moving()
         return None
+
+    def _lost(self, frame: FeatureFrame) -> bool:
+        """Too few features for ``lost_after_s``: the estimate is dropped and starts again (module docstring)."""
+        s = self.settings
+        if len(frame.ids) >= s.lost_features:
+            self._lost_since = None
+            return False
+        self._lost_since = self._lost_since or frame.t_ns
+        if (frame.t_ns - self._lost_since) * 1e-9 < s.lost_after_s:
+            return False
+        self._event(frame.t_ns, f"tracking lost: under {s.lost_features} features for {s.lost_after_s:g} s; the "
+                                f"estimate starts again (its world frame is a new one)")
+        self.backend, self.restarts = self._new_backend(), self.restarts + 1
+        self._keyframe = self._lost_since = None
+        self._frames.clear()
+        self._static_tried = False
+        self.start_kind = ""
+        return True
 
     def _is_keyframe(self, frame: FeatureFrame) -> bool:
         last, s = self._keyframe, self.settings

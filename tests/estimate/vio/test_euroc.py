@@ -85,3 +85,26 @@ def test_a_start_in_flight_initialises_like_vins_mono(inputs, truth):
     print(f"started in flight after {(states[0].t_ns - first.t_ns) * 1e-9:.1f} s: RMS ATE {online.rmse_m:.3f} m, "
           f"{len(pipeline.backend.failures)} solver restarts")
     assert online.rmse_m < 0.15
+
+
+@pytest.mark.external
+def test_lost_tracking_starts_the_estimate_again(inputs, truth):
+    """1.5 s with no features mid-flight (a covered camera): the estimate is dropped, logged, and starts again."""
+    from dataclasses import replace
+
+    from estimate.vio.inputs import FeatureFrame
+    from estimate.vio.pipeline import VioPipeline
+
+    blind = range(300, 330)
+    frames = [FeatureFrame(f.t_ns, f.ids[:0], f.xy_norm[:0]) if k in blind else f for k, f in enumerate(inputs.frames)]
+    pipeline = VioPipeline(inputs.T_imu_cam, inputs.focal_px)
+    states = feed(replace(inputs, frames=frames), pipeline)
+    reasons = [what for _, what in pipeline.events]
+    assert pipeline.restarts == 1 and any(r.startswith("tracking lost") for r in reasons)
+    starts = [r.split(":")[0] for r in reasons if r.startswith(("started", "tracking lost"))]
+    assert starts == ["started still", "tracking lost", "started moving"]
+    after = [s for s in states if s.t_ns > frames[330].t_ns]
+    assert len(after) > 150  # it started again once the camera saw and the rig moved
+    t_gt, p_gt = truth[:, 0].astype(np.int64), truth[:, 1:4]
+    again = absolute_trajectory_error([s.t_ns for s in after], [s.T_world_imu[:3, 3] for s in after], t_gt, p_gt)
+    assert again.rmse_m < 0.15
