@@ -180,9 +180,12 @@ def _bundle_adjust(frames: list[FeatureFrame], T_c0_c: np.ndarray, focal_px: flo
 
     X = [gtsam.symbol("c", k) for k in range(len(frames))]
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    graph.add(gtsam.PriorFactorPose3(X[0], gtsam.Pose3(T_c0_c[0]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+    # the gauge held firmly, not rigidly: sigmas of 1e-6 make the system so stiff that Levenberg-Marquardt
+    # takes no step at all (the window's rotations stayed 0.7 deg off; with 1e-3, 0.08 deg)
+    gauge = gtsam.noiseModel.Isotropic.Sigma(6, 1e-3)
+    graph.add(gtsam.PriorFactorPose3(X[0], gtsam.Pose3(T_c0_c[0]), gauge))
     graph.add(gtsam.RangeFactorPose3(X[0], X[-1], float(np.linalg.norm(T_c0_c[-1, :3, 3] - T_c0_c[0, :3, 3])),
-                                     gtsam.noiseModel.Isotropic.Sigma(1, 1e-6)))
+                                     gtsam.noiseModel.Isotropic.Sigma(1, 1e-3)))
     noise = gtsam.noiseModel.Isotropic.Sigma(2, 1.0 / focal_px)
     K = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)
     params = gtsam.SmartProjectionParams(gtsam.LinearizationMode.HESSIAN, gtsam.DegeneracyMode.ZERO_ON_DEGENERACY)

@@ -67,8 +67,8 @@ def test_gravity_velocity_scale_and_gyro_bias_from_a_moving_window():
     assert np.abs(speed_found - speed_true).max() < 0.1
     travelled_true = np.linalg.norm(trajectory.position_world(times[-1:])[0] - trajectory.position_world(times[:1])[0])
     travelled = np.linalg.norm(init.T_world_imu[-1, :3, 3] - init.T_world_imu[0, :3, 3])
-    # the scale from 1.65 s of that accelerometer: good to ~10 %, which the back end's IMU factors then refine
-    assert travelled == pytest.approx(travelled_true, rel=0.15)
+    # the scale from 1.65 s of that accelerometer: good to a few % (3.4 % here), which the back end then refines
+    assert travelled == pytest.approx(travelled_true, rel=0.1)
     assert init.gravity_norm_before_refinement_m_s2 == pytest.approx(9.81, abs=0.5)
 
 
