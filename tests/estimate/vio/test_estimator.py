@@ -154,4 +154,4 @@ def test_the_head_pose_from_the_fisheye_images_themselves(tmp_path):
     assert any(line.startswith("started moving") for line in lines) and not any("restarted" in x for x in lines)
     ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses], t_true, p_true)
     print(f"slam3d images, 16 s: {len(poses)} poses, RMS ATE {ate.rmse_m:.3f} m")
-    assert len(poses) > 100 and ate.rmse_m < 0.3  # 0.18 m, against 0.14 m from the simulated tracks
+    assert len(poses) > 100 and ate.rmse_m < 0.3  # 0.14 m, about what the simulated tracks give
