@@ -35,7 +35,7 @@ from acquire.device import Device, Sample, StreamSpec
 from acquire.errors import ConfigError
 from drivers.tobii_g2 import protocol as p
 from drivers.tobii_g2.assemble import LiveAssembler
-from drivers.tobii_g2.live import LiveDataClient, LiveVideoClient
+from drivers.tobii_g2.live import LiveDataClient, LiveStats, LiveVideoClient
 from drivers.tobii_g2.rest import GlassesApi
 from drivers.tobii_g2.video import TsDemuxer
 from drivers.tobii_g2.video_clock import FrameStamper, StampedFrame, VideoClock
@@ -148,6 +148,7 @@ class TobiiGlasses2(Device):
         super().__init__(*args, **kwargs)
         self._api = GlassesApi(self.settings.address, self.settings.rest_port, self.settings.timeout_s)
         self._live: LiveDataClient | None = None
+        self._link_stats = LiveStats()
         hold_s = self.settings.scene_hold_s
         self._scene = VideoPipeline("scene video", LiveVideoClient, "scene", SCENE_FRAME_ID,
                                     sync_kind="video_pts", label_key="pts", hold_s=hold_s)
@@ -164,6 +165,12 @@ class TobiiGlasses2(Device):
     def stats(self):
         """What the assembler counted: packets per kind, samples complete and partial, gaps, bad packets."""
         return self._assembler.stats
+
+    @property
+    def link_stats(self) -> LiveStats:
+        """The live-data socket since the last start: datagrams received, ``kernel_drops`` (datagrams
+        this host's OS dropped with the receive buffer full), errors survived, the buffer granted."""
+        return self._link_stats
 
     @property
     def video_stats(self) -> dict[str, Any]:
@@ -206,6 +213,7 @@ class TobiiGlasses2(Device):
     def _do_start(self) -> None:
         where, port, now_ns = self.settings.address, self.settings.live_port, self.clock.now_ns
         self._live = LiveDataClient(where, port, now_ns=now_ns)
+        self._link_stats = self._live.stats
         try:
             for video in self._videos:
                 video.open(where, port, now_ns)
@@ -238,6 +246,10 @@ class TobiiGlasses2(Device):
         for video in self._videos:
             if video.close():
                 video.warn(self.settings.address)
+        if self._link_stats.kernel_drops:
+            _log.warning("glasses %s: this host's OS dropped %d live-data datagrams with the socket's %d KiB "
+                         "receive buffer full (a busy or stalled reader)", self.settings.address,
+                         self._link_stats.kernel_drops, self._link_stats.receive_buffer_bytes >> 10)
         stats = self._assembler.stats
         if stats.gidx_gaps or stats.bad_total or stats.samples_partial:
             _log.warning("glasses %s: %d samples lost (gidx gaps), %d partial, %d bad packets %s",

@@ -10,18 +10,29 @@ per datagram until keep-alives lapse or ``"op": "stop"`` arrives, which :meth:`c
 The socket is connected to the glasses, so only their datagrams arrive. Nothing here dies of the
 network: a timeout is an empty batch, an ICMP error (the glasses not listening yet, a cable pulled)
 or a failed send is counted in :attr:`LiveStats`, logged once per kind, and the client keeps going.
+
+Datagrams the operating system dropped because the socket's receive buffer was full (a reader
+stalled, a buffer the kernel capped) are counted too, in ``kernel_drops`` (Linux's
+``SO_RXQ_OVFL``, which reports them with the next datagram that arrives; :meth:`close` reads
+the final count from ``/proc/net/udp``), so a loss on this host is never silent. The buffer asked for is
+:data:`RECEIVE_BUFFER_BYTES`; Linux grants at most ``net.core.rmem_max`` unless the process may
+force it (root), and a smaller grant is logged with the ``sysctl`` that raises it.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import select
 import socket
+import struct
+import sys
 import threading
 import time
 import uuid
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 from acquire.device import HostClock
@@ -32,7 +43,11 @@ from drivers.tobii_g2.rest import socket_host, url_host
 _log = logging.getLogger(__name__)
 
 MAX_DATAGRAM = 65535
-RECEIVE_BUFFER_BYTES = 4 << 20  # the OS may grant less (net.core.rmem_max)
+RECEIVE_BUFFER_BYTES = 4 << 20  # ~4,000 datagrams at ~1 KiB of kernel memory each: seconds of a stalled reader
+# Linux socket options Python's socket module does not name (asm-generic/socket.h)
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+_DROPS_CMSG_SPACE = socket.CMSG_SPACE(4)
 
 
 @dataclass
@@ -43,6 +58,8 @@ class LiveStats:
     datagrams: int = 0
     send_errors: int = 0
     receive_errors: int = 0
+    kernel_drops: int = 0  # datagrams the OS dropped with the receive buffer full (Linux only)
+    receive_buffer_bytes: int = 0  # what the OS granted
     last_error: str = ""
 
 
@@ -76,12 +93,13 @@ class _LiveClient:
         family, self.sockaddr = resolve_udp(address, self.port)
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer_bytes)
+            self._size_receive_buffer(receive_buffer_bytes)
             self.sock.connect(self.sockaddr)
         except OSError as exc:
             self.sock.close()
             raise DeviceError(f"cannot open a UDP socket to the glasses at {self._where()}: {exc.strerror or exc}; "
                               f"check the address and that this host has a route to it") from None
+        self._count_drops = self._enable_drop_counter()
         self.sock.setblocking(False)
         self._stop = threading.Event()
         self._closed = False
@@ -91,6 +109,53 @@ class _LiveClient:
 
     def _where(self) -> str:
         return f"{url_host(self.address)} port {self.port} (UDP)"
+
+    def _size_receive_buffer(self, wanted_bytes: int) -> None:
+        """Ask for ``wanted_bytes`` of receive buffer, forcing it past ``rmem_max`` where allowed."""
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, wanted_bytes)
+        except OSError:  # not privileged, or not Linux: the capped request
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, wanted_bytes)
+        granted = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        if sys.platform.startswith("linux"):
+            granted //= 2  # Linux reports the doubled size it books for its own overhead
+        self.stats.receive_buffer_bytes = granted
+        if granted < wanted_bytes:
+            _log.warning("%s from %s: the OS granted a %d KiB receive buffer of the %d KiB asked for; a stalled "
+                         "reader loses datagrams sooner (raise it with: sysctl -w net.core.rmem_max=%d)",
+                         self.kind, self._where(), granted >> 10, wanted_bytes >> 10, wanted_bytes)
+
+    def _enable_drop_counter(self) -> bool:
+        """Have the OS attach its count of dropped datagrams to each one received (Linux's SO_RXQ_OVFL)."""
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+        except OSError:
+            return False
+        return True
+
+    def _recv(self) -> bytes:
+        """One datagram; with the drop counter on, ``stats.kernel_drops`` updated from its ancillary data."""
+        if not self._count_drops:
+            return self.sock.recv(MAX_DATAGRAM)
+        data, ancillary, _, _ = self.sock.recvmsg(MAX_DATAGRAM, _DROPS_CMSG_SPACE)
+        for level, kind, value in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                self.stats.kernel_drops = struct.unpack("I", value[:4])[0]  # the socket's running total
+        return data
+
+    def _read_final_drops(self) -> None:
+        """The socket's drop count from ``/proc/net/udp`` (or ``udp6``): the ones no later datagram reported."""
+        inode = str(os.fstat(self.sock.fileno()).st_ino)
+        for table in ("/proc/net/udp", "/proc/net/udp6"):
+            try:
+                rows = Path(table).read_text().splitlines()[1:]
+            except OSError:
+                continue
+            for row in rows:
+                fields = row.split()
+                if len(fields) > 12 and fields[9] == inode:
+                    self.stats.kernel_drops = max(self.stats.kernel_drops, int(fields[-1]))
+                    return
 
     # keep-alives
     def _keepalive_loop(self) -> None:
@@ -131,7 +196,7 @@ class _LiveClient:
                     break
                 continue
             try:
-                data = self.sock.recv(MAX_DATAGRAM)
+                data = self._recv()
             except BlockingIOError:
                 continue
             except OSError as exc:  # ICMP port unreachable and the like: the next datagram may be fine
@@ -152,6 +217,8 @@ class _LiveClient:
         self._stop.set()
         self._thread.join()
         self._send_keepalive("stop")
+        if self._count_drops:
+            self._read_final_drops()
         self.sock.close()
 
     def __enter__(self):

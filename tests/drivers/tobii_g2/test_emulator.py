@@ -11,6 +11,7 @@ import gzip
 import json
 import math
 import socket
+import sys
 import threading
 import time
 
@@ -293,6 +294,24 @@ def test_a_client_survives_nobody_listening_then_streams(emulator):
         assert client.stats.receive_errors >= 1 and client.stats.last_error
         emulator(live_port=port)
         assert len(collect(client, 0.5)) > 20
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the drop counter is Linux's SO_RXQ_OVFL")
+def test_datagrams_the_os_drops_with_the_buffer_full_are_counted():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as glasses:
+        glasses.bind(("127.0.0.1", 0))
+        glasses.settimeout(2.0)
+        port = glasses.getsockname()[1]
+        # a tiny buffer the client never drains while the glasses send: the OS must drop most
+        with LiveDataClient("127.0.0.1", port, receive_buffer_bytes=4096) as client:
+            assert 0 < client.stats.receive_buffer_bytes < 64 << 10
+            _, client_address = glasses.recvfrom(4096)  # the first keep-alive says where to send
+            n_sent = 2000
+            for k in range(n_sent):
+                glasses.sendto(b'{"ts":%d,"s":0,"gy":[0.0,0.0,0.0]}' % k, client_address)
+            got = collect(client, 0.3)
+    assert 0 < len(got) < n_sent
+    assert len(got) + client.stats.kernel_drops == n_sent  # every datagram sent was received or counted
 
 
 def test_simlab_packets_decode_back_to_the_simulated_samples(emulator):

@@ -9,7 +9,8 @@ against ground truth decoded with plain ``json``, sharing no code with the drive
   measured, 10x, 20x and 40x lose nothing on an idle machine, and with two busy processes beside
   it 20x still loses nothing while 40x lost 2,276 of 79,930 datagrams in the kernel's buffer;
 * each packet fault (loss, duplicates, reordering, malformed JSON, truncated datagrams) alone and
-  all together: nothing that arrived is lost, and everything dropped is counted as what it was;
+  all together: nothing that arrived is lost, and everything dropped is counted as what it was
+  (datagrams this host's OS dropped too: a starved reader on a busy machine replays again, slower);
 * a keep-alive lapse, a device clock jump, slow and failing REST calls, a failed calibration.
 """
 
@@ -268,22 +269,39 @@ FAULT_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(FAULT_CASES))
-def test_packet_faults_are_survived_counted_and_lose_nothing_that_arrived(emulator, tmp_path, case):
-    faults = FAULT_CASES[case]
-    lines = synthetic_recording(tmp_path / "livedata.json.gz", N_SAMPLES)
-    truth = {(o["gidx"], slot_of(o)): o for o in map(json.loads, lines) if "gidx" in o}
-    source = RecordingSource(tmp_path / "livedata.json.gz", speed=10.0)
+def replay_with_faults(emulator, lines: list[bytes], recording: Path, faults: Faults, speed: float):
+    """The recording through a faulty emulator into the driver: its samples, the driver, the emulator's
+    counts and the datagrams it sent. Every datagram sent either arrived or was counted as dropped
+    by this host's OS (its receive buffer full while the reader was starved of CPU)."""
+    source = RecordingSource(recording, speed=speed)
     emu = emulator(source, faults=faults)
     device = TobiiGlasses2("glasses", settings_for(emu))
     samples = record_until_quiet(device, source)
     emu_stats, stats = emu.stats(), device.stats
     datagrams = what_the_emulator_sent(lines, faults, emu_stats)
+    assert emu_stats["packets"] == len(lines)
+    arrived = stats.packets_total + stats.bad_total
+    assert arrived + device.link_stats.kernel_drops == emu_stats["sent"] == len(datagrams)
+    return samples, device, emu_stats, datagrams
+
+
+@pytest.mark.parametrize("case", list(FAULT_CASES))
+def test_packet_faults_are_survived_counted_and_lose_nothing_that_arrived(emulator, tmp_path, case):
+    faults = FAULT_CASES[case]
+    recording = tmp_path / "livedata.json.gz"
+    lines = synthetic_recording(recording, N_SAMPLES)
+    truth = {(o["gidx"], slot_of(o)): o for o in map(json.loads, lines) if "gidx" in o}
+    samples, device, emu_stats, datagrams = replay_with_faults(emulator, lines, recording, faults, speed=10.0)
+    if device.link_stats.kernel_drops:
+        # a busy machine starved the reader and the OS dropped datagrams (counted, as asserted above);
+        # which ones is unknowable, so the exact checks below need a slower replay that loses none
+        samples, device, emu_stats, datagrams = replay_with_faults(emulator, lines, recording, faults, speed=2.0)
+        assert device.link_stats.kernel_drops == 0
+    stats = device.stats
     valid, n_bad = decode(datagrams)
 
     # every datagram sent arrived and was either parsed or refused as what it is; none killed the driver
-    assert emu_stats["packets"] == len(lines)
-    assert stats.packets_total + stats.bad_total == emu_stats["sent"] == len(datagrams)
+    assert stats.packets_total + stats.bad_total == len(datagrams)
     assert stats.bad_packets == ({"not_json": n_bad} if n_bad else {})
     assert stats.packets == Counter(kind_of(o) for o in valid)
     assert len(stats.bad_examples) == min(n_bad, 10) and all(b.excerpt for b in stats.bad_examples)
