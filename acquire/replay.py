@@ -41,8 +41,9 @@ class Estimator(ABC):
             return False
         return any(fnmatch.fnmatchcase(topic, p) for p in self.topics)
 
-    def start(self, metadata: dict[str, dict[str, str]]) -> None:
-        """Called once before the first message with the log's (or session's) metadata."""
+    def start(self, metadata: dict[str, dict[str, str]], attachments: dict[str, bytes]) -> None:
+        """Called once before the first message with the log's (or session's) metadata records and
+        attachments (data by name: the rig file, its calibration files as ``calibration/NAME/FILE``)."""
 
     @abstractmethod
     def process(self, msg: LogMessage) -> list[Output]: ...
@@ -85,8 +86,9 @@ def replay(source: str | Path, estimators: list[Estimator], *, out: str | Path |
             writer = stack.enter_context(LogWriter(part, overwrite=True))
             writer.add_metadata("derived", {"source": str(source.resolve()),
                                             "estimators": [e.name for e in estimators]})
+        attachments = {a.name: a.data for a in reader.attachments()}
         for est in estimators:
-            est.start(metadata)
+            est.start(metadata, attachments)
         count = outputs = 0
         pace = Pacer() if realtime else None
         for msg in reader.messages(topics, start_ns=start_ns, end_ns=end_ns):

@@ -207,8 +207,9 @@ class Session:
         all_codecs()  # build the encoders now, not while the first samples wait on them
         self.started_ns = self.clock.now_ns()
         self._write_session_metadata()
+        attachments = {name: data for name, _, data in self._attachments}
         for estimator in self.estimators:
-            estimator.start(self._metadata)
+            estimator.start(self._metadata, attachments)
         if self.estimators:  # on their own thread: a slow estimator must not hold up the disk
             self._estimator_queue = queue.Queue(maxsize=ESTIMATOR_BACKLOG)
             self._estimator_thread = threading.Thread(target=self._estimator_loop, name="gazerig-estimators",

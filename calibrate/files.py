@@ -87,21 +87,53 @@ def write_calibration(path: str | Path, document: Mapping[str, Any], *, overwrit
     if path.exists() and not overwrite:
         raise ConfigError(f"{path} exists; pass --force (overwrite=True) to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = yaml.safe_dump(plain(dict(document)), sort_keys=False, default_flow_style=None, width=110)
-    path.write_text(text, encoding="utf-8")
+    path.write_text(calibration_text(document), encoding="utf-8")
     return path
+
+
+def calibration_text(document: Mapping[str, Any]) -> str:
+    """``document`` as the YAML text of a calibration file."""
+    return yaml.safe_dump(plain(dict(document)), sort_keys=False, default_flow_style=None, width=110)
 
 
 def read_calibration(path: str | Path) -> dict[str, Any]:
     """A calibration file's document, checked to be one this version reads."""
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
         raise CalibrationError(f"{path}: cannot read the calibration file: {exc}") from None
+    return parse_calibration(text, str(path))
+
+
+def parse_calibration(text: str | bytes, where: str) -> dict[str, Any]:
+    """The document in a calibration file's ``text`` (``where`` names it in errors), checked as
+    :func:`read_calibration` checks a file."""
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise CalibrationError(f"{where}: cannot read the calibration file: {exc}") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise CalibrationError(f"{path}: not a gazerig calibration file (no 'format: {FORMAT}')")
+        raise CalibrationError(f"{where}: not a gazerig calibration file (no 'format: {FORMAT}')")
     if doc.get("version") != VERSION:
-        raise CalibrationError(f"{path}: calibration file version {doc.get('version')!r}; this gazerig reads "
+        raise CalibrationError(f"{where}: calibration file version {doc.get('version')!r}; this gazerig reads "
                                f"version {VERSION}")
     return doc
+
+
+LOG_ATTACHMENT_PREFIX = "calibration/"  # a log carries its rig's calibration NAME as calibration/NAME/FILE
+
+
+def log_attachment_name(name: str, path: str | Path) -> str:
+    """The attachment name under which a log carries the rig's calibration ``name`` (file ``path``)."""
+    return f"{LOG_ATTACHMENT_PREFIX}{name}/{Path(path).name}"
+
+
+def log_calibrations(attachments: Mapping[str, bytes]) -> dict[str, dict[str, Any]]:
+    """The calibration documents a log carries, by the rig's calibration name (``attachments``:
+    the log's attachment data by name; a recording attaches each calibration file of its rig)."""
+    docs = {}
+    for name, data in attachments.items():
+        if name.startswith(LOG_ATTACHMENT_PREFIX) and name.count("/") == 2:
+            docs[name.split("/")[1]] = parse_calibration(data, f"the log's attachment {name}")
+    return docs

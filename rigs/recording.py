@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from acquire.session import RetryPolicy, Session, SessionReport
+from calibrate.files import log_attachment_name
 from rigs.model import Rig
 
 
@@ -44,7 +45,7 @@ def record_rig(
     attachments = [(f"rig/{rig.path.name}", "application/yaml", rig.text.encode())]
     for name, path in rig.calibrations.items():
         if path.is_file():
-            attachments.append((f"calibration/{name}/{path.name}", "application/yaml", path.read_bytes()))
+            attachments.append((log_attachment_name(name, path), "application/yaml", path.read_bytes()))
     info = {
         "rig": rig.name, "rig_file": str(rig.path), "simulated": simulate,
         "calibrations": {n: str(p) for n, p in rig.calibrations.items()},

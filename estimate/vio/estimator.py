@@ -17,8 +17,10 @@ the default) or ``fisheye_pixels`` (a fisheye camera's own pixels through GTSAM'
 On the simulated slam3d session (30 s) the first gives 0.14 m RMS ATE and the second 0.24 m, so
 the default is the first until the fisheye factors are understood.
 ``imu`` names the IMU's noise (:data:`estimate.vio.imu.IMU_PRESETS`: ``adis16448``, ``zr300``).
-``imu_camera`` names that calibration file (``gazerig calibrate imu-camera``): its
-``T_<imu>_<cam>`` transform and ``t_offset_s``. Rates do not observe the lever arm, so its
+``imu_camera`` names that calibration (``gazerig calibrate imu-camera``: its ``T_<imu>_<cam>``
+transform and ``t_offset_s``): a file, or the name of a calibration the log carries (a recording
+attaches its rig's calibration files; ``gazerig import eqvio`` attaches EuRoC's), by default the
+log's only imu-camera calibration. Rates do not observe the lever arm, so its
 translation is what the file holds (zero from the procedure, or the rig's mounting drawing written
 into it).
 
@@ -44,27 +46,54 @@ from acquire.replay import Estimator, Output
 from estimate.vio.inputs import FeatureFrame
 from estimate.vio.pipeline import VioPipeline
 
-__all__ = ["VioEstimator", "read_imu_camera", "normalised_coordinates"]
+__all__ = ["VioEstimator", "read_imu_camera", "imu_camera_from_document", "imu_camera_from_log",
+           "normalised_coordinates"]
 
 WORLD_FRAME = "vio_world"
 
 
 def read_imu_camera(path: str | Path) -> tuple[np.ndarray, float, str, str]:
     """``(T_imu_cam, t_offset_s, imu frame, camera frame)`` from an imu-camera calibration file."""
-    from acquire.frames import transform_from_dict
     from calibrate.files import read_calibration
 
-    doc = read_calibration(path)
+    return imu_camera_from_document(read_calibration(path), str(path))
+
+
+def imu_camera_from_document(doc: dict, where: str) -> tuple[np.ndarray, float, str, str]:
+    """:func:`read_imu_camera` of a calibration document (``where`` names it in errors)."""
+    from acquire.frames import transform_from_dict
+
     if doc.get("kind") != "imu-camera":
-        raise ConfigError(f"{path}: a {doc.get('kind')!r} calibration; the VIO needs an imu-camera one "
+        raise ConfigError(f"{where}: a {doc.get('kind')!r} calibration; the VIO needs an imu-camera one "
                           f"(gazerig calibrate imu-camera)")
     try:
         (entry,) = doc["transforms"]
         t_offset_s = float(doc["values"]["t_offset_s"])
         T = transform_from_dict({k: entry[k] for k in ("translation_m", "rotation_xyzw")})
     except (KeyError, TypeError, ValueError) as exc:
-        raise ConfigError(f"{path}: needs one transform T_<imu>_<cam> and values.t_offset_s ({exc})") from None
+        raise ConfigError(f"{where}: needs one transform T_<imu>_<cam> and values.t_offset_s ({exc})") from None
     return T, t_offset_s, str(entry["to"]), str(entry["from"])
+
+
+def imu_camera_from_log(attachments: dict[str, bytes], name: str = "") -> tuple[np.ndarray, float, str, str]:
+    """:func:`read_imu_camera` of the calibration a log carries: the one named ``name``, or its only
+    imu-camera calibration."""
+    from calibrate.files import log_calibrations
+
+    docs = log_calibrations(attachments)
+    if name:
+        if name not in docs:
+            raise ConfigError(f"vio.imu_camera={name}: no such file, and the log carries no calibration of that "
+                              f"name (it carries: {', '.join(sorted(docs)) or 'none'})")
+        return imu_camera_from_document(docs[name], f"the log's calibration {name!r}")
+    candidates = sorted(n for n, doc in docs.items() if doc.get("kind") == "imu-camera")
+    if len(candidates) == 1:
+        return imu_camera_from_document(docs[candidates[0]], f"the log's calibration {candidates[0]!r}")
+    if not candidates:
+        raise ConfigError("the vio estimator needs the camera-IMU calibration and the log carries none: give it with "
+                          "--option vio.imu_camera=FILE (from gazerig calibrate imu-camera)")
+    raise ConfigError(f"the log carries {len(candidates)} imu-camera calibrations ({', '.join(candidates)}): "
+                      f"choose one with --option vio.imu_camera=NAME")
 
 
 def normalised_coordinates(uv_px: np.ndarray, calibration: CameraCalibration) -> np.ndarray:
@@ -103,10 +132,10 @@ class VioEstimator(Estimator):
         if factors not in ("normalised", "fisheye_pixels"):
             raise ConfigError(f"factors {factors!r}: 'normalised' or 'fisheye_pixels'")
         self.fisheye_pixels = factors == "fisheye_pixels"
-        if not imu_camera:
-            raise ConfigError("the vio estimator needs the camera-IMU calibration: --option vio.imu_camera=FILE "
-                              "(from gazerig calibrate imu-camera)")
-        self.T_imu_cam, self.t_offset_s, self.imu_frame, self.camera_frame = read_imu_camera(imu_camera)
+        # a file now (its errors at once), else a calibration the log carries, found in start()
+        self.imu_camera_name = "" if Path(imu_camera).is_file() else imu_camera
+        self.T_imu_cam, self.t_offset_s, self.imu_frame, self.camera_frame = (
+            read_imu_camera(imu_camera) if imu_camera and not self.imu_camera_name else (None, 0.0, "", ""))
         self.imu_topic = imu_topic or f"/{device}/imu"
         self.features_topic = features_topic or f"/{device}/features"
         self.calibration_topic = calibration_topic or f"/{device}/calibration"
@@ -119,6 +148,11 @@ class VioEstimator(Estimator):
         self._reported = (0, 0)  # pipeline events and solver failures already logged
         self._last_keyframe_ns = 0
         self._failures: list = []  # the back end's failure list that _reported counts in
+
+    def start(self, metadata: dict[str, dict[str, str]], attachments: dict[str, bytes]) -> None:
+        if self.T_imu_cam is None:
+            self.T_imu_cam, self.t_offset_s, self.imu_frame, self.camera_frame = imu_camera_from_log(
+                attachments, self.imu_camera_name)
 
     def process(self, msg: LogMessage) -> list[Output]:
         record = msg.record

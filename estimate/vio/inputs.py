@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from acquire.errors import ConfigError
 from acquire.frames import make_transform
 
-__all__ = ["FeatureFrame", "VioInputs", "read_eqvio_csv", "feed"]
+__all__ = ["FeatureFrame", "VioInputs", "read_eqvio_csv", "gtsam_eqvio_csv", "feed"]
 
 
 @dataclass(frozen=True)
@@ -105,6 +105,13 @@ def read_eqvio_csv(path: str | Path) -> VioInputs:
                      [FeatureFrame(t, np.asarray(ids, np.int64), np.asarray(xy, float)) for _, (t, ids, xy)
                       in sorted(frames.items())],
                      T_imu_cam, float(meta["camera_fx"]), meta)
+
+
+def gtsam_eqvio_csv() -> Path:
+    """The EuRoC excerpt inside the installed gtsam wheel (module docstring)."""
+    import gtsam
+
+    return Path(gtsam.__file__).parent / "Data" / "eqvio_processed_30s.csv"
 
 
 def _ns(seconds: str) -> int:

@@ -18,7 +18,7 @@ class _Collect(Estimator):
     def __init__(self):
         self.times, self.started = [], None
 
-    def start(self, metadata):
+    def start(self, metadata, attachments):
         self.started = metadata
 
     def process(self, msg):

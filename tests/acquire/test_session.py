@@ -229,7 +229,7 @@ class _Exploding:
     def wants(self, topic, schema_name):
         return topic == "/imu0/imu"
 
-    def start(self, metadata):
+    def start(self, metadata, attachments):
         pass
 
     def process(self, msg):
@@ -314,7 +314,7 @@ class _Slow:
     def wants(self, topic, schema_name):
         return topic == "/imu0/imu"
 
-    def start(self, metadata):
+    def start(self, metadata, attachments):
         pass
 
     def process(self, msg):

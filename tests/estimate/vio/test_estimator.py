@@ -1,10 +1,5 @@
-"""gazerig replay --estimator vio on a session log: EuRoC's excerpt written as the SLAM rig's topics.
-
-The excerpt's IMU samples go to ``/slam/imu`` and its feature tracks, as pixels of cam0's pinhole
-(``K`` from the excerpt's intrinsics, no distortion), to ``/slam/features``, with the camera's
-``CameraCalibration`` on ``/slam/calibration``; the camera-IMU calibration file holds EuRoC's
-``T_BS`` and a zero time offset. The replay must give the back end's own accuracy.
-"""
+"""gazerig replay --estimator vio on session logs: EuRoC's excerpt imported (gazerig import eqvio), and
+simulated slam3d sessions; the options' and the calibration's errors."""
 
 from __future__ import annotations
 
@@ -19,46 +14,18 @@ from estimate.trajectory_error import absolute_trajectory_error
 from rigs.cli import main
 
 
-def eqvio_path():
-    import os
-
-    import gtsam
-
-    return os.path.join(os.path.dirname(gtsam.__file__), "Data", "eqvio_processed_30s.csv")
-
-
-def write_euroc_log(path, inputs):
-    fx, fy = float(inputs.meta["camera_fx"]), float(inputs.meta["camera_fy"])
-    cx, cy = float(inputs.meta["camera_cx"]), float(inputs.meta["camera_cy"])
-    K = (fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0)
-    with LogWriter(path, flush_interval_s=1e6) as writer:
-        writer.write("/slam/calibration", m.CameraCalibration(int(inputs.t_imu_ns[0]), "cam0", 752, 480, "plumb_bob",
-                                                              (0.0,) * 5, K))
-        records = [(int(t), "/slam/imu", m.ImuSample(int(t), int(t), "imu0", tuple(g), tuple(a)))
-                   for t, g, a in zip(inputs.t_imu_ns, inputs.gyro_rad_s, inputs.accel_m_s2)]
-        for f in inputs.frames:
-            uv = f.xy_norm * [fx, fy] + [cx, cy]
-            records.append((f.t_ns, "/slam/features", m.Keypoints(f.t_ns, f.t_ns, "cam0", f.ids, uv)))
-        for t, topic, record in sorted(records, key=lambda r: (r[0], r[1] != "/slam/imu")):  # IMU first at a tie
-            writer.write(topic, record, log_time_ns=t)
-
-
 @pytest.mark.external
-def test_replaying_a_log_through_the_vio_estimator(shared_data, tmp_path, capsys):
-    from estimate.vio.inputs import read_eqvio_csv
+def test_an_imported_eqvio_csv_replays_through_the_vio_estimator(shared_data, tmp_path, capsys):
+    """The product path: gazerig import eqvio, then gazerig replay --estimator vio with no option (the log
+    carries the camera-IMU calibration); the replay gives the back end's own accuracy."""
+    from estimate.vio.inputs import gtsam_eqvio_csv
 
     truth_file = shared_data / "euroc" / "V1_01_easy_groundtruth.csv"
     if not truth_file.is_file():
         pytest.skip(f"{truth_file} is absent")
-    inputs = read_eqvio_csv(eqvio_path())
-    log, calibration = tmp_path / "euroc.mcap", tmp_path / "imu_camera.yaml"
-    write_euroc_log(log, inputs)
-    write_calibration(calibration, calibration_document(
-        "imu-camera", inputs={"source": "EuRoC cam0 sensor.yaml T_BS"},
-        transforms=[transform_entry("imu0", "cam0", inputs.T_imu_cam)], values={"t_offset_s": 0.0}))
-    out = tmp_path / "vio.mcap"
-    assert main(["replay", str(log), "--estimator", "vio", "--option", f"vio.imu_camera={calibration}",
-                 "--out", str(out)]) == 0
+    log, out = tmp_path / "euroc.mcap", tmp_path / "vio.mcap"
+    assert main(["import", "eqvio", str(gtsam_eqvio_csv()), "--out", str(log)]) == 0
+    assert main(["replay", str(log), "--estimator", "vio", "--out", str(out)]) == 0
     with LogReader(out) as reader:
         poses = [(msg.log_time_ns, msg.record) for msg in reader.messages(["/vio/pose"])]
         lines = [msg.record.message for msg in reader.messages(["/vio/log"])]

@@ -10,7 +10,6 @@ mono-inertial 0.043 m; this is its first 30 s only, so the figure to beat is a l
 
 from __future__ import annotations
 
-import os
 
 import numpy as np
 import pytest
@@ -18,18 +17,12 @@ import pytest
 from estimate.trajectory_error import absolute_trajectory_error
 from estimate.vio.backend import VioBackend
 from estimate.vio.imu import static_start
-from estimate.vio.inputs import feed, read_eqvio_csv
-
-
-def eqvio_path():
-    import gtsam
-
-    return os.path.join(os.path.dirname(gtsam.__file__), "Data", "eqvio_processed_30s.csv")
+from estimate.vio.inputs import feed, gtsam_eqvio_csv, read_eqvio_csv
 
 
 @pytest.fixture(scope="module")
 def inputs():
-    return read_eqvio_csv(eqvio_path())
+    return read_eqvio_csv(gtsam_eqvio_csv())
 
 
 def test_the_shipped_excerpt_reads_as_vio_inputs(inputs):
