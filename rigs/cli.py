@@ -311,9 +311,11 @@ def emulate(device, host, port, scenario, seed, recording, option_pairs, duratio
 
 def _register_device_commands() -> None:
     from rigs.calibrate_cli import calibrate
+    from rigs.import_cli import import_eqvio_command
     from rigs.tobii_cli import import_, tobii
 
     cli.add_command(tobii)
+    import_.add_command(import_eqvio_command)
     cli.add_command(import_)
     cli.add_command(calibrate)
 
