@@ -478,6 +478,22 @@ def _gaze_vector_codec() -> Codec:
     return _json_codec(m.GazeVector, "GazeVector", props, to_json, from_json)
 
 
+def _nav_state_codec() -> Codec:
+    numbers = {"type": "array", "items": _NUM}
+    vectors = ("position_m", "quat_xyzw", "velocity_m_s", "gyro_bias_rad_s", "accel_bias_m_s2")
+    covariances = ("pose_covariance", "velocity_covariance", "bias_covariance")
+    props = {"frame_id": _STR, "child_frame_id": _STR, **{k: numbers for k in vectors + covariances}}
+
+    def to_json(r: m.NavState) -> dict:
+        return {"frame_id": r.frame_id, "child_frame_id": r.child_frame_id,
+                **{k: _vec(getattr(r, k)) for k in vectors + covariances}}
+
+    def from_json(t_ns: int, d: dict) -> m.NavState:
+        return m.NavState(t_ns, d["frame_id"], d["child_frame_id"], **{k: _unvec(d[k]) for k in vectors + covariances})
+
+    return _json_codec(m.NavState, "NavState", props, to_json, from_json)
+
+
 def _joint_state_codec() -> Codec:
     vec = {"type": "array", "items": _NUM}
     props = {"ts_device_ns": _INT, "frame_id": _STR, "names": {"type": "array", "items": _STR},
@@ -533,6 +549,7 @@ def _build_codecs() -> list[Codec]:
         _keypoints_codec(),
         _imu_codec(),
         _joint_state_codec(),
+        _nav_state_codec(),
         _plain_codec(m.SyncEvent, "SyncEvent", sync_props),
         _plain_codec(m.TrackerLatency, "TrackerLatency", latency_props),
         _plain_codec(m.ClockMappingRecord, "ClockMapping", clock_props),

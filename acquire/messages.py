@@ -383,6 +383,37 @@ class GazeVector:
     valid: bool = True
 
 
+@dataclass(slots=True)
+class NavState:
+    """An inertial navigator's state at one instant: the pose ``T_<frame_id>_<child_frame_id>``, the
+    velocity of ``child_frame_id`` in ``frame_id``, its IMU's biases, and their covariances.
+
+    Covariances are row-major and empty when unknown. ``pose_covariance`` (36) is over
+    ``(x, y, z, rx, ry, rz)`` in the child frame: ``T = T_est Exp(delta)``, translation then
+    rotation, as ROS's PoseWithCovariance orders them; ``velocity_covariance`` (9) is in
+    ``frame_id``; ``bias_covariance`` (36) over ``(gyro xyz, accel xyz)``.
+    """
+
+    t_ns: int
+    frame_id: str
+    child_frame_id: str
+    position_m: Vec3
+    quat_xyzw: Quat
+    velocity_m_s: Vec3
+    gyro_bias_rad_s: Vec3
+    accel_bias_m_s2: Vec3
+    pose_covariance: tuple[float, ...] = ()
+    velocity_covariance: tuple[float, ...] = ()
+    bias_covariance: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name, size in (("pose_covariance", 36), ("velocity_covariance", 9), ("bias_covariance", 36)):
+            value = tuple(float(v) for v in np.asarray(getattr(self, name), float).reshape(-1))
+            if len(value) not in (0, size):
+                raise ValueError(f"{name}: {size} values (row-major) or none, got {len(value)}")
+            setattr(self, name, value)
+
+
 RECORD_TYPES: tuple[type, ...] = (
     GazeSample,
     GazeVector,
@@ -394,6 +425,7 @@ RECORD_TYPES: tuple[type, ...] = (
     PointCloud,
     TrackedPose,
     FrameTransform,
+    NavState,
     JointState,
     TrackerLatency,
     SyncEvent,

@@ -68,6 +68,9 @@ class BackendSettings:
     relinearize_threshold: float = 0.05
     window_s: float | None = 4.0  # the fixed-lag smoother's window; None keeps every keyframe (plain ISAM2)
     extra_iterations: int = 1  # solver updates without new factors after each keyframe's
+    # the marginal covariances cost about half a solver update (the smart factors make the Bayes
+    # tree's root clique dense), so a keyframe carries them at most this often; 0: every keyframe
+    covariance_interval_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,11 @@ class VioState:
     accel_bias_m_s2: np.ndarray  # (3,)
     tracks: int  # feature tracks with a factor in the solver
     still: bool  # the interval before this keyframe was still (a zero-velocity prior went in)
+    # the solver's marginal covariances (acquire.messages.NavState's orders), None between the
+    # keyframes that carry them (BackendSettings.covariance_interval_s) or where the solver had none
+    pose_covariance: np.ndarray | None = None  # (6, 6) over (x, y, z, rx, ry, rz) in the IMU frame
+    velocity_covariance: np.ndarray | None = None  # (3, 3) in the world frame
+    bias_covariance: np.ndarray | None = None  # (6, 6) over (gyro xyz, accel xyz)
 
 
 def _keys(k: int) -> tuple[int, int, int]:
@@ -132,6 +140,7 @@ class VioBackend:
         self._tracks: dict[int, list[tuple[int, np.ndarray]]] = {}
         self._slots: dict[int, int] = {}  # track id -> its smart factor's index in the solver
         self._state = None  # (NavState, bias) of the last keyframe
+        self._t_covariance = -(1 << 62)  # the last keyframe given its covariances
 
     # --- the start -------------------------------------------------------------------------
 
@@ -278,8 +287,31 @@ class VioBackend:
         self._k, self._t_key, self._interval = k, frame.t_ns, []
         self._key_times.append(int(frame.t_ns))
         self._previous = dict(zip(frame.ids.tolist(), frame.xy_norm))
+        covariances = (None, None, None)
+        if (frame.t_ns - self._t_covariance) * 1e-9 >= s.covariance_interval_s:
+            covariances, self._t_covariance = self._covariances(k), frame.t_ns
         return VioState(frame.t_ns, pose.matrix(), np.asarray(velocity, float), bias.gyroscope(),
-                        bias.accelerometer(), len(self._slots), still)
+                        bias.accelerometer(), len(self._slots), still, *covariances)
+
+    def _covariances(self, k: int) -> tuple[np.ndarray | None, ...]:
+        """Keyframe ``k``'s marginal covariances: pose, velocity, biases (VioState's orders).
+
+        GTSAM orders a Pose3's tangent (rotation, translation) and a bias's (accel, gyro), both in
+        the body frame; VioState's are swapped to translation first and gyro first."""
+        gtsam = self._gtsam
+        x, v, b = _keys(k)
+        swap = np.r_[3:6, 0:3]
+        # the Bayes tree's own marginals (the newest keyframe sits at its root: cheap); the fixed-lag
+        # smoother's marginalCovariance would build them from the whole graph
+        isam = self._isam if self.settings.window_s is None else self._isam.getISAM2()
+        try:
+            joint = isam.jointMarginalCovariance(gtsam.KeyVector([x, v, b]))
+            pose = joint.at(x, x)[np.ix_(swap, swap)]
+            velocity = joint.at(v, v)
+            bias = joint.at(b, b)[np.ix_(swap, swap)]
+        except RuntimeError:  # an indeterminate system: the estimate stands, its covariance is unknown
+            return None, None, None
+        return pose, velocity, bias
 
     def _solve(self, graph, values, replaced: list[int], times: dict[int, int]) -> list[int]:
         """One solver update; the slots of the new factors, in ``graph``'s order."""

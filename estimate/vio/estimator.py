@@ -25,8 +25,9 @@ translation is what the file holds (zero from the procedure, or the rig's mounti
 into it).
 
 Outputs, on the IMU's time line: ``/vio/pose`` (a ``FrameTransform`` ``T_vio_world_<imu>`` per
-keyframe, gravity along the world's ``-z``), the same on ``/tf``, ``/vio/imu_pose`` at every IMU
-sample after a keyframe (its state carried on by the IMU, so a 50 Hz gaze sample finds a head pose
+keyframe, gravity along the world's ``-z``), the same on ``/tf``, ``/vio/state`` (a ``NavState``
+per keyframe: the pose with the velocity, the IMU's biases and the solver's marginal
+covariances), ``/vio/imu_pose`` at every IMU sample after a keyframe (its state carried on by the IMU, so a 50 Hz gaze sample finds a head pose
 at its own time), and ``/vio/log`` lines saying how and when the estimate started, and every
 solver restart.
 """
@@ -41,7 +42,8 @@ from scipy.spatial.transform import Rotation
 
 from acquire.errors import ConfigError, EstimatorError
 from acquire.log_reader import LogMessage
-from acquire.messages import CameraCalibration, FrameTransform, Image, ImuSample, Keypoints, LogLevel, LogLine
+from acquire.messages import (CameraCalibration, FrameTransform, Image, ImuSample, Keypoints, LogLevel, LogLine,
+                              NavState)
 from acquire.replay import Estimator, Output
 from estimate.vio.inputs import FeatureFrame
 from estimate.vio.pipeline import VioPipeline
@@ -195,7 +197,15 @@ class VioEstimator(Estimator):
     def _pose_outputs(self, state) -> list[Output]:
         self._last_keyframe_ns = state.t_ns
         pose = self._transform(state.t_ns, state.T_world_imu)
-        return [("/vio/pose", pose), ("/tf", pose)]
+        return [("/vio/pose", pose), ("/tf", pose), ("/vio/state", self._nav_state(state, pose))]
+
+    def _nav_state(self, state, pose: FrameTransform) -> NavState:
+        def flat(covariance):
+            return () if covariance is None else covariance.ravel()
+
+        return NavState(state.t_ns, WORLD_FRAME, self.imu_frame, pose.translation_m, pose.quat_xyzw,
+                        tuple(state.velocity_world_m_s), tuple(state.gyro_bias_rad_s), tuple(state.accel_bias_m_s2),
+                        flat(state.pose_covariance), flat(state.velocity_covariance), flat(state.bias_covariance))
 
     def _transform(self, t_ns: int, T_world_imu: np.ndarray) -> FrameTransform:
         q = Rotation.from_matrix(T_world_imu[:3, :3]).as_quat(canonical=True)

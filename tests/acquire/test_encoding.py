@@ -29,6 +29,11 @@ def _examples(rng):
     yield m.PointCloud(T, "kinect", rng.normal(size=(5, 3)), rng.integers(0, 255, (5, 3)))
     yield m.TrackedPose(T, 42, "optitrack", "head", (1.0, 2.0, 3.0), (0.0, 0.0, 0.38268343, 0.92387953), False, 2e-4)
     yield m.FrameTransform(T, "world", "head", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0))
+    yield m.NavState(T, "vio_world", "imu", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), (0.5, -0.25, 0.0),
+                     (1e-3, 2e-3, -3e-3), (0.05, 0.0, -0.1), np.diag(np.arange(1.0, 7.0)) * 1e-4,
+                     np.eye(3).ravel() * 1e-3, np.eye(6) * 1e-6)
+    yield m.NavState(T, "vio_world", "imu", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), (0.5, -0.25, 0.0),
+                     (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     yield m.JointState(T, 11, "robot_base", ("shoulder_pan", "elbow"), (0.5, -1.25), (0.01, float("nan")))
     yield m.SyncEvent(T, 77, "syncbox", "rising", "start", 3)
     yield m.TrackerLatency(T, 42, 162734, 5.5e-3, 0.88e-3, float("nan"))

@@ -30,9 +30,21 @@ def test_an_imported_eqvio_csv_replays_through_the_vio_estimator(shared_data, tm
         poses = [(msg.log_time_ns, msg.record) for msg in reader.messages(["/vio/pose"])]
         lines = [msg.record.message for msg in reader.messages(["/vio/log"])]
         imu_rate = [msg.record for msg in reader.messages(["/vio/imu_pose"])]
+        states = [msg.record for msg in reader.messages(["/vio/state"])]
     assert any(line.startswith("started still") for line in lines)
     assert {p.parent_frame_id for _, p in poses} == {"vio_world"} and {p.child_frame_id for _, p in poses} == {"imu0"}
     truth = np.loadtxt(truth_file, delimiter=",", comments="#")
+    # each keyframe's state: its pose, and the gyro bias within 0.005 rad/s of the ground truth's (columns 11-13)
+    assert [s.t_ns for s in states] == [p.t_ns for _, p in poses]
+    assert [s.position_m for s in states] == [p.translation_m for _, p in poses]
+    at = np.searchsorted(truth[:, 0], [s.t_ns for s in states])
+    gyro_bias_error = np.abs(np.array([s.gyro_bias_rad_s for s in states]) - truth[at, 11:14])
+    assert gyro_bias_error.max() < 0.005
+    # the marginal covariances about once a second: a few mm to cm of position, well under a degree
+    with_covariance = [s for s in states if s.pose_covariance]
+    assert 20 <= len(with_covariance) <= 40
+    sd = np.sqrt(np.array([np.diag(np.reshape(s.pose_covariance, (6, 6))) for s in with_covariance]))
+    assert np.all(sd[:, :3] < 0.05) and np.all(np.degrees(sd[:, 3:]) < 1.0) and np.all(sd > 0)
     ate = absolute_trajectory_error([p.t_ns for _, p in poses], [p.translation_m for _, p in poses],
                                     truth[:, 0].astype(np.int64), truth[:, 1:4])
     assert len(poses) > 500 and ate.rmse_m < 0.047
