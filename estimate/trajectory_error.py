@@ -5,6 +5,12 @@ aligned to the ground truth's at the same times by the least-squares rigid trans
 1991; with ``with_scale`` also a scale), and the error is the RMS of the aligned positions'
 distances. Ground truth is interpolated linearly to the estimate's times; estimate times outside
 the ground truth's span are dropped.
+
+The alignment is evo's own (``evo.core.geometry.umeyama_alignment``), the one
+``estimate.trajectory_eval`` (full poses, APE and RPE, ``gazerig evaluate``) uses, so both give
+one figure for one input. This module stays for positions-only callers (the VIO tests and the
+EuRoC benchmark): arrays in, no trajectory objects, ground truth interpolated rather than
+associated by nearest stamp.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from evo.core.geometry import GeometryException, umeyama_alignment
 
 from acquire.errors import EstimatorError
 
@@ -29,19 +36,17 @@ class Alignment:
 
 
 def umeyama(source: np.ndarray, target: np.ndarray, *, with_scale: bool = False) -> Alignment:
-    """The ``(R, t, s)`` minimising ``sum |target_i - (s R source_i + t)|^2`` (Umeyama 1991, Eqs. 40-42)."""
+    """The ``(R, t, s)`` minimising ``sum |target_i - (s R source_i + t)|^2`` (Umeyama 1991, Eqs. 40-42),
+    computed by evo; points collinear or all alike leave the rotation undetermined and raise."""
     src, dst = np.asarray(source, float), np.asarray(target, float)
     if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or len(src) < 3:
         raise EstimatorError(f"alignment needs two (N >= 3, 3) point sets, got {src.shape} and {dst.shape}")
-    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
-    a, b = src - mu_s, dst - mu_d
-    U, d, Vt = np.linalg.svd(b.T @ a / len(src))
-    S = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[2, 2] = -1.0
-    R = U @ S @ Vt
-    scale = float(np.trace(np.diag(d) @ S) / (a ** 2).sum(axis=1).mean()) if with_scale else 1.0
-    return Alignment(R, mu_d - scale * R @ mu_s, scale)
+    try:
+        R, t, scale = umeyama_alignment(src.T, dst.T, with_scale)
+    except GeometryException as exc:
+        raise EstimatorError(f"alignment of {len(src)} points failed: {exc} "
+                             f"(they are collinear or all alike)") from None
+    return Alignment(np.asarray(R, float), np.asarray(t, float), float(scale))
 
 
 @dataclass(frozen=True)

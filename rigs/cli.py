@@ -311,6 +311,7 @@ def emulate(device, host, port, scenario, seed, recording, option_pairs, duratio
 
 def _register_device_commands() -> None:
     from rigs.calibrate_cli import calibrate
+    from rigs.evaluate_cli import evaluate
     from rigs.import_cli import import_eqvio_command
     from rigs.tobii_cli import import_, tobii
 
@@ -318,6 +319,7 @@ def _register_device_commands() -> None:
     import_.add_command(import_eqvio_command)
     cli.add_command(import_)
     cli.add_command(calibrate)
+    cli.add_command(evaluate)
 
 
 _register_device_commands()

@@ -1,0 +1,138 @@
+"""``gazerig evaluate``: score an estimated trajectory against ground truth (APE/ATE and RPE).
+
+The figures are evo's (``estimate.trajectory_eval``; Sturm et al. 2012): absolute pose error
+after one alignment of the whole estimate, relative pose error over pose pairs a fixed distance,
+time or count apart. The command prints one line (or JSON) and with ``--out DIR`` keeps
+``summary.json`` (figures, inputs, options and gazerig's version, so a result says what made it)
+and, with ``--plot``, two PNGs. Like every gazerig command it imports only click until it runs.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+#: the same as estimate.trajectory_eval's ALIGNMENTS and RPE_UNITS (not imported: evo is heavy)
+ALIGN_CHOICE = click.Choice(["se3", "sim3", "none", "origin"])
+RPE_UNIT_CHOICE = click.Choice(["m", "s", "frames"])
+DEFAULT_ESTIMATE_TOPIC = "/vio/pose"
+SOURCE_HELP = "PATH for a TUM or EuRoC file, PATH.mcap:TOPIC for a log"
+
+
+@click.command()
+@click.argument("estimate")
+@click.option("--ground-truth", "reference", required=True, metavar="REFERENCE",
+              help=f"The reference trajectory: {SOURCE_HELP}, e.g. run.mcap:/gt/head or V1_01_easy_groundtruth.csv.")
+@click.option("--child-frame", default=None, metavar="NAME",
+              help="The child frame (FrameTransform) or body (TrackedPose) to take from a topic that carries "
+                   "several, such as /tf; a topic carrying one is taken whole.")
+@click.option("--align", type=ALIGN_CHOICE, default="se3", show_default=True,
+              help="How the estimate is aligned before the APE: rigid (se3), with scale (sim3, monocular "
+                   "estimates), first poses made to coincide (origin), or not at all (none).")
+@click.option("--max-diff", "max_diff_s", type=click.FloatRange(min=0.0, min_open=True), default=0.01,
+              show_default=True, metavar="S",
+              help="Seconds apart an estimated and a reference stamp may be and still pair.")
+@click.option("--rpe-delta", type=click.FloatRange(min=0.0, min_open=True), default=1.0, show_default=True,
+              metavar="X", help="Distance between the poses of each RPE pair, in --rpe-unit.")
+@click.option("--rpe-unit", type=RPE_UNIT_CHOICE, default="m", show_default=True,
+              help="RPE pairs by metres travelled (along the reference), seconds, or poses (frames).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), metavar="DIR",
+              help="Write DIR/summary.json (and with --plot the PNGs) here; created if absent.")
+@click.option("--plot", is_flag=True, help="With --out: also DIR/trajectories.png and DIR/ape.png.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON instead of one line.")
+def evaluate(estimate, reference, child_frame, align, max_diff_s, rpe_delta, rpe_unit, out_dir, plot,
+             as_json) -> None:
+    """APE and RPE of the ESTIMATE trajectory against --ground-truth (Sturm et al. 2012, through evo).
+
+    ESTIMATE is PATH for a TUM or EuRoC file, PATH.mcap:TOPIC for a log; a log given without a
+    topic is read on /vio/pose (gazerig's VIO output) when it has that topic.
+    """
+    from estimate import trajectory_eval as te
+
+    if plot and out_dir is None:
+        raise click.UsageError("--plot writes its PNGs into --out DIR; give --out")
+    estimate_source = te.resolve_source(estimate, default_topic=DEFAULT_ESTIMATE_TOPIC)
+    reference_source = te.resolve_source(reference)
+    estimated = te.load_trajectory(estimate_source, child_frame=child_frame)
+    truth = te.load_trajectory(reference_source, child_frame=child_frame)
+    result = te.evaluate(estimated, truth, align=align, max_diff_s=max_diff_s, rpe_delta=rpe_delta,
+                         rpe_unit=rpe_unit)
+    options = {"child_frame": child_frame, "align": align, "max_diff_s": max_diff_s, "rpe_delta": rpe_delta,
+               "rpe_unit": rpe_unit}
+    summary = summary_dict(result, estimate_source, reference_source, options)
+    click.echo(json.dumps(summary, indent=2) if as_json else result.summary_line())
+    if out_dir is not None:
+        written = write_outputs(out_dir, summary, result if plot else None)
+        if not as_json:
+            click.echo(f"wrote {', '.join(str(p) for p in written)}")
+
+
+def summary_dict(result, estimate_source, reference_source, options: dict) -> dict:
+    """The Evaluation's figures plus what made them: inputs, options, gazerig's version."""
+    from importlib import metadata
+
+    try:
+        version = metadata.version("gazerig")
+    except metadata.PackageNotFoundError:
+        version = "unknown (not installed)"
+    return {
+        **result.as_dict(),
+        "inputs": {
+            "estimate": {"path": str(estimate_source.path), "topic": estimate_source.topic},
+            "reference": {"path": str(reference_source.path), "topic": reference_source.topic},
+            "options": options,
+        },
+        "gazerig_version": version,
+    }
+
+
+def write_outputs(out_dir: Path, summary: dict, result=None) -> list[Path]:
+    """``summary.json`` into ``out_dir`` and, given the ``result``, its two plots; the files written."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        path = out_dir / "summary.json"
+        path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        written = [path]
+        if result is not None:
+            written += _plot(result, out_dir)
+    except OSError as exc:
+        raise click.ClickException(f"cannot write into {out_dir}: {exc.strerror or exc}") from None
+    return written
+
+
+def _plot(result, out_dir: Path) -> list[Path]:
+    """Top and side views of both trajectories, and the APE over time (matplotlib's Agg canvas,
+    no pyplot: no display and no global backend state)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    series = result.series
+    t_s = series.t_s - series.t_s[0]
+    figure = Figure(figsize=(11, 5), layout="constrained")
+    FigureCanvasAgg(figure)
+    for ax, (i, j), view in zip(figure.subplots(1, 2), ((0, 1), (0, 2)), ("top (x-y)", "side (x-z)")):
+        ax.plot(series.p_reference_m[:, i], series.p_reference_m[:, j], color="0.3", lw=1.5, label="reference")
+        ax.plot(series.p_estimate_m[:, i], series.p_estimate_m[:, j], color="tab:blue", lw=1.0,
+                label=f"estimate ({result.alignment.method} aligned)")
+        ax.set(xlabel=f"{'xyz'[i]} (m)", ylabel=f"{'xyz'[j]} (m)", title=view, aspect="equal")
+        ax.grid(alpha=0.3)
+    figure.axes[0].legend(loc="best")
+    trajectories = out_dir / "trajectories.png"
+    figure.savefig(trajectories, dpi=120)
+
+    figure = Figure(figsize=(10, 4), layout="constrained")
+    FigureCanvasAgg(figure)
+    ax = figure.subplots()
+    stats = result.ape_translation_m
+    ax.plot(t_s, series.ape_translation_m, color="tab:blue", lw=1.0, label="APE")
+    ax.axhline(stats.rmse, color="tab:red", lw=1.0, label=f"RMSE {stats.rmse:.4f} m")
+    ax.axhline(stats.median, color="tab:green", lw=1.0, ls="--", label=f"median {stats.median:.4f} m")
+    ax.set(xlabel="time since the first associated pose (s)", ylabel="APE translation (m)",
+           title=f"APE, {result.poses} poses, {result.alignment.method} alignment")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right")
+    ape = out_dir / "ape.png"
+    figure.savefig(ape, dpi=120)
+    return [trajectories, ape]
