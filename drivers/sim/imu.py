@@ -42,6 +42,14 @@ class ImuNoise:
                 raise ConfigError(f"ImuNoise.{name} must be a finite value >= 0, got {value!r}")
 
 
+# The RealSense ZR300's Bosch BMI055 as its datasheet gives it (BST-BMI055-DS000, "output noise"):
+# accelerometer 150 ug/sqrt(Hz), gyroscope 0.014 deg/s/sqrt(Hz); the bias walks are VINS-Mono's.
+# ImuNoise's defaults are VINS-Mono's tuning for the same IMU, inflated 50x (accelerometer) and
+# 16x (gyroscope) over these to absorb what its estimator does not model.
+BMI055 = ImuNoise(gyro_noise_rad_s_sqrt_hz=float(np.radians(0.014)), gyro_bias_walk_rad_s2_sqrt_hz=2.0e-6,
+                  accel_noise_m_s2_sqrt_hz=150e-6 * 9.80665, accel_bias_walk_m_s3_sqrt_hz=4.0e-5)
+
+
 @dataclass(frozen=True)
 class ImuSamples:
     t_s: np.ndarray  # (N,)

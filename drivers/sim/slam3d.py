@@ -23,7 +23,7 @@ from acquire.frames import invert_transform, invert_transforms, make_transform
 from acquire.sim_device import ClockModel
 from drivers.sim.cameras import KannalaBrandtCamera, PinholeCamera
 from drivers.sim.eyes import EyeModel, GlassesErrorModel, simulate_binocular
-from drivers.sim.imu import ImuNoise, simulate_imu
+from drivers.sim.imu import BMI055, ImuNoise, simulate_imu
 from drivers.sim.render import observe_landmarks, render_image, room_texture, texture_landmarks
 from drivers.sim.room import (FIXATION_TARGET_WORLD, STANDING_GRID_M, KinectDepthNoise, KinectIntrinsics,
                               default_kinect_pose, default_room, depth_to_points, measure_depth, render_depth)
@@ -171,7 +171,7 @@ class Slam3dScenario(Scenario):
         fixations = plan_fixations(self, duration_s, rngs["fixations"])
         eye_model = EyeModel.draw(rngs["eyes"])
         gaze_errors = GlassesErrorModel(rate_hz=self.gaze_rate_hz)
-        imu_noise = ImuNoise()
+        imu_noise = {"slam": BMI055, "glasses": ImuNoise()}  # the glasses' IMU is not documented: VINS-Mono's
         jitter = rngs["jitter"]
         texture = room_texture(default_room(), rngs["texture"])
         records = (_imu_records(self, segments, clocks, imu_noise, rngs, jitter)
@@ -191,7 +191,7 @@ class Slam3dScenario(Scenario):
                             "feature_noise_px": self.feature_noise_px},
             "mounting": {k: v.tolist() for k, v in asdict(self.mounting).items()},
             "clocks": clocks_json(clocks),
-            "imu_noise": asdict(imu_noise),
+            "imu_noise": {device: asdict(noise) for device, noise in imu_noise.items()},
             "eye_model": asdict(eye_model),
             "glasses_errors": asdict(gaze_errors),
             "fixation_targets_world": {k: FIXATION_TARGETS_WORLD[k].tolist() for k in self.fixation_targets},
@@ -260,7 +260,7 @@ def plan_fixations(scenario: Slam3dScenario, duration_s: float, rng: np.random.G
                      tuple(str(x) for x, k in zip(labels, keep) if k))
 
 
-def _imu_records(scenario, segments, clocks, imu_noise, rngs, jitter) -> list:
+def _imu_records(scenario, segments, clocks, imu_noise: dict[str, ImuNoise], rngs, jitter) -> list:
     """Both head-mounted IMUs. The SLAM camera's gyro and accelerometer are separate sensors when
     ``slam_accel_rate_hz`` is set (the ZR300's 200 Hz gyro and 250 Hz accelerometer): each sample
     then carries its own sensor's reading and NaN for the other, one record where both coincide."""
@@ -272,7 +272,7 @@ def _imu_records(scenario, segments, clocks, imu_noise, rngs, jitter) -> list:
     records = []
     for device, T_head_imu, (gyro_hz, accel_hz), frame in (("slam", T_head_slam_imu, slam_rates, "slam_imu"),
                                                            ("glasses", T_head_glasses_imu, glasses_rates, "glasses_imu")):
-        readings = _imu_readings(segments, T_head_imu, gyro_hz, accel_hz, imu_noise, rngs[f"{device}_imu"])
+        readings = _imu_readings(segments, T_head_imu, gyro_hz, accel_hz, imu_noise[device], rngs[f"{device}_imu"])
         t = np.array(sorted(readings))
         for ti, ts in zip(t, device_stamps_ns(clocks[device], t, jitter)):
             gyro, accel = readings[ti]

@@ -30,12 +30,16 @@ Each keyframe is one update. A track enters once it has ``min_observations`` key
 factor spans at most ``max_track_keyframes`` keyframes and half the window, then stays in the
 solver as it is while the track goes on in a new factor (no observation in both, so none counts
 twice). A factor that is replaced therefore never touches a marginalised keyframe. When GTSAM
-still fails an update (an indeterminate system), a new solver starts from the IMU's prediction
-for that keyframe with looser priors and new tracks, and the failure is kept in ``failures``.
+still fails an update (an "indeterminate" system, near the window's old end: its fixed-lag
+marginalisation, GTSAM issue #1638), the same factors go into a new solver at the old one's
+linearisation point, which eliminates them afresh (``rebuilds``); only when that fails too does a
+new solver start from the IMU's prediction for that keyframe with looser priors and new tracks
+(``failures``).
 """
 
 from __future__ import annotations
 
+import re
 from collections import deque
 from dataclasses import dataclass
 
@@ -89,6 +93,12 @@ class VioState:
     bias_covariance: np.ndarray | None = None  # (6, 6) over (gyro xyz, accel xyz)
 
 
+def _first_sentence(message: str) -> str:
+    """A GTSAM exception's first sentence on one line (its variable named: ``... near variable x47.``)."""
+    text = " ".join(message.split())
+    return re.sub(r"\d{6,} \(Symbol: (\w+)\)", r"\1", text.split(". ")[0]).rstrip(".")
+
+
 def _keys(k: int) -> tuple[int, int, int]:
     import gtsam
 
@@ -124,7 +134,9 @@ class VioBackend:
         self._smart_params.setDynamicOutlierRejectionThreshold(settings.outlier_px * unit)
         self._pixels = fisheye is not None
         self._isam = self._new_solver()
-        self.failures: list[tuple[int, str]] = []  # (t_ns, why) of each solver failure it recovered from
+        self.failures: list[tuple[int, str]] = []  # (t_ns, why) of each solver failure it restarted after
+        self.rebuilds: list[tuple[int, str]] = []  # (t_ns, why) of each failed update a rebuilt solver took
+        self._factor_slots = 0  # the solver's factor slots after its last successful update
         self._poses: dict[int, np.ndarray] = {}  # every keyframe's latest estimate (kept once marginalised)
         self._pim_params = preintegration_params(noise)
         self._pim = None
@@ -270,10 +282,16 @@ class VioBackend:
             graph.add(gtsam.PriorFactorVector(v1, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
                 3, s.zero_velocity_sd_m_s)))
         replaced, added = self._feature_factors(frame, k, graph)
+        times = {x1: frame.t_ns, v1: frame.t_ns, b1: frame.t_ns}
         try:
-            new_slots = self._solve(graph, values, replaced, {x1: frame.t_ns, v1: frame.t_ns, b1: frame.t_ns})
+            new_slots = self._solve(graph, values, replaced, times)
         except RuntimeError as exc:  # GTSAM's IndeterminantLinearSystemException, among others
-            return self._restart(frame, predicted, bias, still, str(exc).strip().splitlines()[0])
+            why = _first_sentence(str(exc))
+            try:
+                new_slots = self._rebuild(graph, values, replaced, times)
+            except RuntimeError:
+                return self._restart(frame, predicted, bias, still, why)
+            self.rebuilds.append((int(frame.t_ns), why))
         for track, slot in zip(added, new_slots[graph.size() - len(added):]):
             self._slots[track] = slot
         estimate = self._isam.calculateEstimate()
@@ -322,7 +340,42 @@ class VioBackend:
             slots = list(self._isam.getISAM2Result().getNewFactorsIndices())
         for _ in range(self.settings.extra_iterations):
             self._isam.update()
+        self._factor_slots = self._isam.getFactors().size()
         return slots
+
+    def _rebuild(self, graph, values, replaced: list[int], times: dict[int, int]) -> list[int]:
+        """After a failed update: a new smoother from the old one's factors (its marginals included) at
+        its linearisation point, with this keyframe's factors; the slots of ``graph``'s factors.
+
+        The fixed-lag smoother's Bayes tree can reach a state its marginalisation cannot handle
+        (GTSAM issue #1638) and then calls a well-posed system indeterminate; eliminating the same
+        factors afresh solves it, and keeps what the window knew. Raises RuntimeError when even that
+        fails (then :meth:`_restart`)."""
+        gtsam = self._gtsam
+        old = self._isam
+        factors, point, stamps = old.getFactors(), gtsam.Values(old.getLinearizationPoint()), old.timestamps()
+        kept, slot_of = gtsam.NonlinearFactorGraph(), {}
+        skip = set(replaced)
+        for i in range(min(factors.size(), self._factor_slots)):  # the failed update's own factors left out
+            factor = factors.at(i)
+            if factor is not None and i not in skip:
+                slot_of[i] = kept.size()
+                kept.add(factor)
+        first_new = kept.size()
+        kept.push_back(graph)
+        for key in values.keys():
+            if point.exists(key):
+                point.erase(key)
+        point.insert(values)
+        self._isam = self._new_solver()
+        stamps.update({key: t * 1e-9 for key, t in times.items()})
+        self._isam.update(kept, point, stamps)
+        slots = list(self._isam.getISAM2Result().getNewFactorsIndices())
+        for _ in range(self.settings.extra_iterations):
+            self._isam.update()
+        self._slots = {track: slots[slot_of[slot]] for track, slot in self._slots.items() if slot in slot_of}
+        self._factor_slots = self._isam.getFactors().size()
+        return slots[first_new:first_new + graph.size()]
 
     def _window_keys(self) -> int:
         """How many of the latest keyframes may still be in the solver (all, without a window)."""

@@ -14,9 +14,10 @@ It reads, from one camera + IMU device (the SLAM rig's ``slam``: ``/slam/imu``, 
 
 ``factors`` chooses the visual factors' space: ``normalised`` (undistorted normalised coordinates,
 the default) or ``fisheye_pixels`` (a fisheye camera's own pixels through GTSAM's ``Cal3Fisheye``).
-On the simulated slam3d session (30 s) the first gives 0.14 m RMS ATE and the second 0.24 m, so
-the default is the first until the fisheye factors are understood.
-``imu`` names the IMU's noise (:data:`estimate.vio.imu.IMU_PRESETS`: ``adis16448``, ``zr300``).
+On the simulated slam3d session (30 s) both give 0.03 m RMS ATE (the fisheye's 166 deg field
+stays inside the 75 deg the normalised coordinates take well); the first is the default.
+``imu`` names the IMU's noise (:data:`estimate.vio.imu.IMU_PRESETS`: ``adis16448``, ``zr300``,
+``zr300-vins-mono``).
 ``imu_camera`` names that calibration (``gazerig calibrate imu-camera``: its ``T_<imu>_<cam>``
 transform and ``t_offset_s``): a file, or the name of a calibration the log carries (a recording
 attaches its rig's calibration files; ``gazerig import eqvio`` attaches EuRoC's), by default the

@@ -55,11 +55,14 @@ def preintegration_params(noise: ImuNoise):
     return p
 
 
-#: Noise densities by IMU: EuRoC's ADIS16448 (its imu0/sensor.yaml) and the RealSense ZR300's BMI055 as
-#: VINS-Mono configures it (config/realsense/realsense_fisheye_config.yaml; also the simulated lab's).
+#: Noise densities by IMU: EuRoC's ADIS16448 (its imu0/sensor.yaml); the RealSense ZR300's BMI055 at twice
+#: its datasheet's densities (150 ug/sqrt(Hz), 0.014 deg/s/sqrt(Hz): the usual margin for what a datasheet
+#: leaves out, mounting vibration and temperature), with VINS-Mono's bias walks; and the same IMU as
+#: VINS-Mono configures it (config/realsense/realsense_fisheye_config.yaml, 16-50x the datasheet's).
 IMU_PRESETS: dict[str, ImuNoise] = {
     "adis16448": ImuNoise(),
-    "zr300": ImuNoise(0.004, 2.0e-6, 0.08, 4.0e-5, 9.80665),
+    "zr300": ImuNoise(2 * float(np.radians(0.014)), 2.0e-6, 2 * 150e-6 * 9.80665, 4.0e-5, 9.80665),
+    "zr300-vins-mono": ImuNoise(0.004, 2.0e-6, 0.08, 4.0e-5, 9.80665),
 }
 
 

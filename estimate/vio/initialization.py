@@ -48,7 +48,7 @@ class InitSettings:
     min_parallax_px: float = 20.0  # mean track displacement between c0 and the last keyframe (VINS-Mono: 30)
     min_tracks: int = 15
     ransac_px: float = 1.0
-    min_accel_sd_m_s2: float = 0.15  # excitation: the specific force must vary, or scale is unobservable
+    min_accel_sd_m_s2: float = 0.05  # excitation: the specific force must vary, or scale is unobservable
     max_gravity_error_m_s2: float = 1.0  # the linear solve's |g| against the nominal, before refinement
 
 
@@ -73,9 +73,15 @@ def initialize(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_i
     inside = (t_imu >= frames[0].t_ns) & (t_imu <= frames[-1].t_ns)
     if inside.sum() < 10:
         raise EstimatorError("initialisation: too few IMU samples over the window")
-    if float(np.linalg.norm(accel[inside], axis=1).std()) < settings.min_accel_sd_m_s2:
-        raise EstimatorError("initialisation: the rig hardly accelerated over the window (metric scale is not "
-                             "observable); move it, not only turn it")
+    # excitation from the frame intervals' mean specific force: per sample, the scatter would be the
+    # accelerometer's noise as much as the motion
+    force_norms = [np.linalg.norm(accel[(t_imu >= a.t_ns) & (t_imu < b.t_ns)], axis=1).mean()
+                   for a, b in zip(frames, frames[1:]) if np.any((t_imu >= a.t_ns) & (t_imu < b.t_ns))]
+    if float(np.std(force_norms)) < settings.min_accel_sd_m_s2:
+        raise EstimatorError(f"initialisation: the rig hardly accelerated over the window (the frame intervals' "
+                             f"mean specific force scatters {np.std(force_norms):.3f} m/s^2, under "
+                             f"{settings.min_accel_sd_m_s2}: metric scale is not observable); move it, not only "
+                             f"turn it")
     R_bc, t_bc = T_imu_cam[:3, :3], T_imu_cam[:3, 3]
     pieces = [_imu_between(t_imu, gyro, accel, a.t_ns, b.t_ns) for a, b in zip(frames, frames[1:])]
     _check_translation_parallax(frames, pieces, R_bc, focal_px, noise, settings)

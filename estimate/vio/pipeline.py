@@ -158,11 +158,16 @@ class VioPipeline:
         self._hand_over(start.t_ns)
         self.start_kind = "still"
         self._event(start.t_ns, f"started still: gyro bias {np.round(start.gyro_bias_rad_s, 4).tolist()} rad/s")
-        for frame in [f for f in self._frames if f.t_ns > start.t_ns]:
-            if self._is_keyframe(frame):  # the frames already here (their poses were not asked for)
+        self._catch_up(start.t_ns)
+        return True
+
+    def _catch_up(self, t_ns: int) -> None:
+        """The frames already here after the start become keyframes by the usual rule (their poses were
+        not asked for when they came)."""
+        for frame in [f for f in self._frames if f.t_ns > t_ns]:
+            if self._is_keyframe(frame):
                 self.backend.add_frame(frame)
                 self._keyframe = frame
-        return True
 
     def _start_moving(self) -> None:
         s = self.settings
@@ -176,14 +181,18 @@ class VioPipeline:
         except EstimatorError as exc:
             self._event(window[-1].t_ns, str(exc))
             return
-        R, p, v = init.T_world_imu[-1, :3, :3], init.T_world_imu[-1, :3, 3], init.velocity_world_m_s[-1]
-        self.backend.start(int(init.t_ns[-1]), R, init.gyro_bias_rad_s, position_m=p, velocity_m_s=v,
+        # the back end starts at the window's first frame and takes the window's frames again as its
+        # keyframes, so their tracks and IMU factors refine the start's scale and velocities
+        R, p, v = init.T_world_imu[0, :3, :3], init.T_world_imu[0, :3, 3], init.velocity_world_m_s[0]
+        t0_ns = int(init.t_ns[0])
+        self.backend.start(t0_ns, R, init.gyro_bias_rad_s, position_m=p, velocity_m_s=v,
                            rotation_sd_rad=s.init_rotation_sd_rad, velocity_sd_m_s=s.init_velocity_sd_m_s)
-        self._hand_over(int(init.t_ns[-1]))
-        self._keyframe = window[-1]
+        self._hand_over(t0_ns)
+        self._keyframe = window[0]
         self.start_kind = "moving"
         self._event(int(init.t_ns[-1]), f"started moving: scale {init.scale:.3f} m per SfM unit, gravity "
                                         f"{init.gravity_norm_before_refinement_m_s2:.2f} m/s^2 before refinement")
+        self._catch_up(t0_ns)
 
     def _hand_over(self, t_ns: int) -> None:
         """The buffered IMU samples from the start on go to the back end."""

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from acquire.errors import ConfigError
 from acquire.log_reader import LogReader
-from drivers.sim.imu import ImuNoise
+from drivers.sim.imu import BMI055
 from drivers.sim.catalog import simulate_session
 from drivers.sim.scenario import EPOCH_NS
 from drivers.sim.slam3d import Mounting
@@ -68,7 +68,7 @@ def test_the_slam_imu_agrees_with_the_ground_truth_head_motion(session):
     predicted = np.stack([np.interp(t_imu, mid_ns[keep], rates_imu[:, k]) for k in range(3)], axis=1)
     inside = (t_imu > mid_ns[keep][0]) & (t_imu < mid_ns[keep][-1])
     residual = gyro[inside] - predicted[inside]
-    sigma = ImuNoise().gyro_noise_rad_s_sqrt_hz * np.sqrt(200.0)
+    sigma = BMI055.gyro_noise_rad_s_sqrt_hz * np.sqrt(200.0)  # the SLAM camera's IMU
     np.testing.assert_allclose(np.std(residual, axis=0), sigma, rtol=0.1)
     assert np.all(np.abs(np.mean(residual, axis=0)) < 5 * sigma / np.sqrt(len(residual)))
 
@@ -291,5 +291,5 @@ def test_the_zr300s_gyro_and_accelerometer_can_run_at_their_own_rates():
     t = np.array([s.t_ns for s in imu])[has_accel]
     assert np.all(np.diff(t) > 0)
     still = np.abs(np.diff(accel[has_accel], axis=0)).std(axis=0)
-    expected = ImuNoise().accel_noise_m_s2_sqrt_hz * np.sqrt(250.0) * np.sqrt(2)
+    expected = BMI055.accel_noise_m_s2_sqrt_hz * np.sqrt(250.0) * np.sqrt(2)
     np.testing.assert_allclose(still, expected * np.sqrt(1 - 2 / np.pi), rtol=0.2)

@@ -116,12 +116,15 @@ def test_the_slam3d_rigs_head_pose_from_a_simulated_session(tmp_path):
     estimate starts once the subject walks, and follows the head from there."""
     log, calibration, (t_true, p_true) = simulated_session(tmp_path, "slam3d", 30.0)
     poses, lines = replay_vio(log, calibration, tmp_path / "vio.mcap")
-    assert any(line.startswith("started moving") for line in lines) and not any("restarted" in x for x in lines)
+    assert any(line.startswith("started moving") for line in lines)
+    # GTSAM's fixed-lag marginalisation may still fail an update the rebuilt solver cannot take (the back
+    # end's docstring): then the solver restarts on the IMU's prediction, logged; once in these 30 s
+    assert sum("restarted" in x for x in lines) <= 1
     ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses], t_true, p_true)
     print(f"slam3d simulated, 30 s: {len(poses)} poses from {(poses[0].t_ns - t_true[0]) * 1e-9:.1f} s, "
           f"RMS ATE {ate.rmse_m:.3f} m")
-    # keyframes at 15 Hz (every other frame of the 30 Hz camera) from the start at ~8.6 s on
-    assert len(poses) > 300 and ate.rmse_m < 0.2  # the paper's VINS-Mono: 8.4 +- 5.9 cm against OptiTrack
+    # keyframes at 15 Hz (every other frame of the 30 Hz camera) from the start at ~8.5 s on: 0.031 m
+    assert len(poses) > 300 and ate.rmse_m < 0.06  # the paper's VINS-Mono: 8.4 +- 5.9 cm against OptiTrack
 
 
 @pytest.mark.slow
@@ -130,7 +133,7 @@ def test_the_head_pose_from_the_fisheye_images_themselves(tmp_path):
     the back end takes its tracks; the same start and about the accuracy of the simulated tracks."""
     log, calibration, (t_true, p_true) = simulated_session(tmp_path, "slam3d_images", 16.0)
     poses, lines = replay_vio(log, calibration, tmp_path / "vio.mcap", "vio.source=images")
-    assert any(line.startswith("started moving") for line in lines) and not any("restarted" in x for x in lines)
+    assert any(line.startswith("started moving") for line in lines) and sum("restarted" in x for x in lines) <= 1
     ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses], t_true, p_true)
     print(f"slam3d images, 16 s: {len(poses)} poses, RMS ATE {ate.rmse_m:.3f} m")
-    assert len(poses) > 100 and ate.rmse_m < 0.3  # 0.14 m, about what the simulated tracks give
+    assert len(poses) > 100 and ate.rmse_m < 0.12  # 0.066 m, about twice what the simulated tracks give
