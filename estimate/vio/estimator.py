@@ -25,12 +25,19 @@ log's only imu-camera calibration. Rates do not observe the lever arm, so its
 translation is what the file holds (zero from the procedure, or the rig's mounting drawing written
 into it).
 
+``board`` (e.g. ``chessboard:9x6:0.12``) names the board the camera sees at the session's start
+(the SLAM 3D gaze protocol): its views (``image_topic``, ``/slam/image``, before the start) start
+the VIO with the board's metric scale. ``room_camera`` names the static camera that sees the
+same board (``kinect``: ``/kinect/color`` and ``/kinect/calibration``), which anchors the
+estimate to the room (:mod:`estimate.vio.anchor`).
+
 Outputs, on the IMU's time line: ``/vio/pose`` (a ``FrameTransform`` ``T_vio_world_<imu>`` per
 keyframe, gravity along the world's ``-z``), the same on ``/tf``, ``/vio/state`` (a ``NavState``
 per keyframe: the pose with the velocity, the IMU's biases and the solver's marginal
 covariances), ``/vio/imu_pose`` at every IMU sample after a keyframe (its state carried on by the IMU, so a 50 Hz gaze sample finds a head pose
 at its own time), and ``/vio/log`` lines saying how and when the estimate started, and every
-solver restart.
+solver restart. Anchored to the room: ``/vio/anchor`` (``T_<room>_vio_world``, once, also on
+``/tf``) and ``/vio/room_pose`` (``T_<room>_<imu>`` per keyframe).
 """
 
 from __future__ import annotations
@@ -53,6 +60,7 @@ __all__ = ["VioEstimator", "read_imu_camera", "imu_camera_from_document", "imu_c
            "normalised_coordinates"]
 
 WORLD_FRAME = "vio_world"
+NO_IMU_S = 2.0  # camera frames this long without an IMU sample: the IMU is missing
 
 
 def read_imu_camera(path: str | Path) -> tuple[np.ndarray, float, str, str]:
@@ -116,6 +124,11 @@ def normalised_coordinates(uv_px: np.ndarray, calibration: CameraCalibration) ->
                          f"the VIO reads plumb_bob and kannala_brandt")
 
 
+def _frame_transform(t_ns: int, parent: str, child: str, T_parent_child: np.ndarray) -> FrameTransform:
+    q = Rotation.from_matrix(T_parent_child[:3, :3]).as_quat(canonical=True)
+    return FrameTransform(t_ns, parent, child, tuple(T_parent_child[:3, 3]), tuple(q))
+
+
 class VioEstimator(Estimator):
     """Visual-inertial odometry from one camera's feature tracks and its IMU (module docstring)."""
 
@@ -125,7 +138,9 @@ class VioEstimator(Estimator):
 
     def __init__(self, imu_camera: str = "", device: str = "slam", imu_topic: str = "", features_topic: str = "",
                  calibration_topic: str = "", imu: str = "adis16448", factors: str = "normalised",
-                 source: str = "features", image_topic: str = "") -> None:
+                 source: str = "features", image_topic: str = "", board: str = "", room_camera: str = "",
+                 room_image_topic: str = "", room_calibration_topic: str = "") -> None:
+        from calibrate.boards import parse_board
         from estimate.vio.imu import imu_noise
 
         self.noise = imu_noise(imu)
@@ -145,12 +160,26 @@ class VioEstimator(Estimator):
         self.image_topic = image_topic or f"/{device}/image"
         self.topics = (self.imu_topic, self.features_topic if source == "features" else self.image_topic,
                        self.calibration_topic)
+        # the anchoring board (module docstring): seen in this camera's images, and in the room camera's
+        self.board = str(parse_board(board)) if board else ""
+        if room_camera and not board:
+            raise ConfigError(f"room_camera={room_camera}: the room camera anchors the VIO through the board both "
+                              f"cameras see; give it too, e.g. --option vio.board=chessboard:9x6:0.12")
+        self.room_image_topic = room_image_topic or (f"/{room_camera}/color" if room_camera else "")
+        self.room_calibration_topic = room_calibration_topic or (f"/{room_camera}/calibration" if room_camera else "")
+        self.topics += tuple(t for t in ((self.image_topic if self.board else ""), self.room_image_topic,
+                                         self.room_calibration_topic) if t and t not in self.topics)
+        self._board_viewer = self._room_viewer = None
+        self._T_room_board: np.ndarray | None = None
+        self._T_room_world: np.ndarray | None = None
         self._tracker = None  # the front end, for source=images
         self._calibration: CameraCalibration | None = None
         self._pipeline: VioPipeline | None = None
         self._reported = (0, 0)  # pipeline events and solver failures already logged
         self._last_keyframe_ns = 0
         self._failures: list = []  # the back end's failure list that _reported counts in
+        self._imu_samples = 0
+        self._first_frame_ns = 0
 
     def start(self, metadata: dict[str, dict[str, str]], attachments: dict[str, bytes]) -> None:
         if self.T_imu_cam is None:
@@ -159,9 +188,15 @@ class VioEstimator(Estimator):
 
     def process(self, msg: LogMessage) -> list[Output]:
         record = msg.record
+        if msg.topic in (self.room_image_topic, self.room_calibration_topic):
+            return self._room_camera(msg)
         if msg.topic == self.calibration_topic and isinstance(record, CameraCalibration):
             if self._calibration is None:
                 self._calibration = record
+                if self.board:
+                    from estimate.vio.anchor import BoardViewer
+
+                    self._board_viewer = BoardViewer(self.board, record)
                 focal = float(np.sqrt(record.K[0] * record.K[4]))
                 fisheye = ((np.asarray(record.K, float).reshape(3, 3), np.asarray(record.D, float))
                            if self.fisheye_pixels and record.distortion_model == "kannala_brandt" else None)
@@ -177,12 +212,18 @@ class VioEstimator(Estimator):
                                      f"VIO cannot undistort its features")
             return []
         if msg.topic == self.imu_topic and isinstance(record, ImuSample):
+            self._imu_samples += 1
             self._pipeline.add_imu(msg.log_time_ns, record.gyro_rad_s, record.accel_m_s2)
             if not self._pipeline.started or msg.log_time_ns <= self._last_keyframe_ns:
                 return []
             T, _ = self._pipeline.backend.predict_at(msg.log_time_ns)
             return [("/vio/imu_pose", self._transform(msg.log_time_ns, T))]
         t_ns = msg.log_time_ns + int(round(self.t_offset_s * 1e9))  # the frame on the IMU's time line
+        if msg.topic == self.image_topic and isinstance(record, Image) and self._pipeline.wants_board_views \
+                and self._board_viewer is not None:
+            view = self._board_viewer.view(record.pixels)
+            if view is not None:
+                self._pipeline.add_board_view(t_ns, view.T_cam_board)
         if self.source == "features" and msg.topic == self.features_topic and isinstance(record, Keypoints):
             frame = FeatureFrame(t_ns, np.asarray(record.ids, np.int64),
                                  normalised_coordinates(record.uv_px, self._calibration),
@@ -192,13 +233,64 @@ class VioEstimator(Estimator):
             frame = self._tracker.track(t_ns, grey).as_feature_frame()
         else:
             return []
+        self._check_imu(frame.t_ns)
         state = self._pipeline.add_frame(frame)
         return self._log_lines() + ([] if state is None else self._pose_outputs(state))
+
+    def _check_imu(self, t_frame_ns: int) -> None:
+        """Frames for ``NO_IMU_S`` without one IMU sample: the IMU topic is wrong or empty (an error, not a wait)."""
+        self._first_frame_ns = self._first_frame_ns or t_frame_ns
+        if self._imu_samples == 0 and (t_frame_ns - self._first_frame_ns) * 1e-9 > NO_IMU_S:
+            camera = self.features_topic if self.source == "features" else self.image_topic
+            raise ConfigError(f"{camera} has run for {NO_IMU_S:g} s without one IMU sample on {self.imu_topic}: the "
+                              f"VIO needs the camera's IMU; name its topic with --option vio.imu_topic=TOPIC (or "
+                              f"vio.device=NAME)")
 
     def _pose_outputs(self, state) -> list[Output]:
         self._last_keyframe_ns = state.t_ns
         pose = self._transform(state.t_ns, state.T_world_imu)
-        return [("/vio/pose", pose), ("/tf", pose), ("/vio/state", self._nav_state(state, pose))]
+        out = [("/vio/pose", pose), ("/tf", pose), ("/vio/state", self._nav_state(state, pose))]
+        return out + self._room_outputs(state)
+
+    # --- the room anchor (estimate.vio.anchor) ------------------------------------------------------
+
+    def _room_camera(self, msg: LogMessage) -> list[Output]:
+        """The room camera's calibration, then its first view of the board: ``T_room_board``."""
+        from estimate.vio.anchor import BoardViewer
+
+        record = msg.record
+        if msg.topic == self.room_calibration_topic and isinstance(record, CameraCalibration):
+            if self._room_viewer is None:
+                self._room_viewer = BoardViewer(self.board, record)
+            return []
+        if self._T_room_board is not None or self._room_viewer is None or not isinstance(record, Image):
+            return []
+        view = self._room_viewer.view(record.pixels)
+        if view is None:
+            return []
+        self._T_room_board = view.T_cam_board
+        return [("/vio/log", LogLine(msg.log_time_ns, LogLevel.INFO, f"the room camera "
+                                     f"{self._room_viewer.intrinsics.name!r} sees the board ({view.rms_px:.2f} px "
+                                     f"RMS): the estimate is anchored to the room once the VIO starts on it",
+                                     name="vio"))]
+
+    def _room_outputs(self, state) -> list[Output]:
+        """``/vio/room_pose`` (``T_<room>_<imu>``) once the VIO started on the board the room camera saw; with the
+        first, the anchor ``T_<room>_vio_world`` on ``/vio/anchor`` and ``/tf``."""
+        from estimate.vio.anchor import room_from_world
+
+        T_world_board = self._pipeline.T_world_board
+        if self._T_room_board is None or T_world_board is None:
+            self._T_room_world = None  # (a restart after lost tracking leaves the board's world)
+            return []
+        room = self._room_viewer.intrinsics.name
+        out = []
+        if self._T_room_world is None:
+            self._T_room_world = room_from_world(self._T_room_board, T_world_board)
+            anchor = _frame_transform(state.t_ns, room, WORLD_FRAME, self._T_room_world)
+            out += [("/vio/anchor", anchor), ("/tf", anchor)]
+        return out + [("/vio/room_pose", _frame_transform(state.t_ns, room, self.imu_frame,
+                                                          self._T_room_world @ state.T_world_imu))]
 
     def _nav_state(self, state, pose: FrameTransform) -> NavState:
         def flat(covariance):
@@ -209,8 +301,7 @@ class VioEstimator(Estimator):
                         flat(state.pose_covariance), flat(state.velocity_covariance), flat(state.bias_covariance))
 
     def _transform(self, t_ns: int, T_world_imu: np.ndarray) -> FrameTransform:
-        q = Rotation.from_matrix(T_world_imu[:3, :3]).as_quat(canonical=True)
-        return FrameTransform(t_ns, WORLD_FRAME, self.imu_frame, tuple(T_world_imu[:3, 3]), tuple(q))
+        return _frame_transform(t_ns, WORLD_FRAME, self.imu_frame, T_world_imu)
 
     def _log_lines(self) -> list[Output]:
         events, failures = self._pipeline.events, self._pipeline.backend.failures

@@ -25,12 +25,17 @@ keyframes:
    norm.
 
 The result is rotated so gravity points along the world's ``-z`` (yaw zero, as the static start
-does) and moved so the first keyframe's IMU is at the origin. Each check that fails says what the
+does) and moved so the first keyframe's IMU is at the origin.
+
+:func:`initialize_from_board` is the same with step 1 replaced by the camera's metric poses on a
+board of known size (PnP): steps 2-4 with the scale known, so a rig that only sways starts, and
+the world is tied to the board (``T_world_board``). Each check that fails says what the
 recording lacks (parallax, tracks, excitation); the caller tries again on a later window.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +45,7 @@ from acquire.errors import EstimatorError
 from estimate.vio.imu import ImuNoise
 from estimate.vio.inputs import FeatureFrame
 
-__all__ = ["InitSettings", "Initialization", "initialize"]
+__all__ = ["InitSettings", "CalibrationMismatch", "Initialization", "initialize", "initialize_from_board"]
 
 
 @dataclass(frozen=True)
@@ -50,6 +55,13 @@ class InitSettings:
     ransac_px: float = 1.0
     min_accel_sd_m_s2: float = 0.05  # excitation: the specific force must vary, or scale is unobservable
     max_gravity_error_m_s2: float = 1.0  # the linear solve's |g| against the nominal, before refinement
+    # the camera's rotations between keyframes against the gyro's, after the best bias: 0.1 deg RMS on
+    # EuRoC, 3 deg there with T_imu_cam's rotation inverted
+    max_rotation_disagreement_deg: float = 1.0
+
+
+class CalibrationMismatch(EstimatorError):
+    """The camera's motion and the IMU's disagree beyond noise: the camera-IMU calibration is wrong."""
 
 
 @dataclass(frozen=True)
@@ -58,8 +70,9 @@ class Initialization:
     T_world_imu: np.ndarray  # (N, 4, 4)
     velocity_world_m_s: np.ndarray  # (N, 3)
     gyro_bias_rad_s: np.ndarray  # (3,)
-    scale: float  # metres per SfM unit
+    scale: float  # metres per SfM unit (1 for a board start)
     gravity_norm_before_refinement_m_s2: float
+    T_world_board: np.ndarray | None = None  # (4, 4) a board start's board in the world frame
 
 
 def initialize(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_imu_cam: np.ndarray,
@@ -88,15 +101,52 @@ def initialize(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_i
     T_c0_c = _visual_sfm(frames, focal_px, settings)
     R_c0_b = T_c0_c[:, :3, :3] @ R_bc.T
     bias = _gyro_bias(pieces, R_c0_b, noise)
+    _check_rotations(pieces, R_c0_b, bias, noise, settings)
     deltas = [_preintegrate(piece, bias, noise) for piece in pieces]
     v, g, s, g_norm0 = _align(T_c0_c[:, :3, 3], R_c0_b, t_bc, deltas, noise.gravity_m_s2, settings)
+    init = _in_world([f.t_ns for f in frames], R_c0_b, s * T_c0_c[:, :3, 3] - R_c0_b @ t_bc, v, g, bias, s, g_norm0)
+    return dataclasses.replace(init, T_world_board=None)  # c0 is a camera, not a board
+
+
+def initialize_from_board(t_ns, T_board_cam: np.ndarray, t_imu_ns, gyro_rad_s, accel_m_s2, T_imu_cam: np.ndarray,
+                          *, noise: ImuNoise = ImuNoise(), settings: InitSettings = InitSettings()) -> Initialization:
+    """The window's states from the camera's metric poses on a board of known size (``T_board_cam``
+    (N, 4, 4) by PnP at the times ``t_ns``) and the IMU samples over them.
+
+    The board's poses take the place of step 1's structure from motion, in metres: steps 2-4 run
+    with the scale known (``s = 1``), so a rig that only sways while it looks at the board starts
+    as well as one that walks. The world is the usual one (gravity along ``-z``, the first IMU
+    pose at the origin) and ``T_world_board`` ties it to the board, hence to the room.
+    """
+    t_ns = np.asarray(t_ns, np.int64)
+    T_board_cam = np.asarray(T_board_cam, float)
+    if len(t_ns) < 4 or T_board_cam.shape != (len(t_ns), 4, 4) or np.any(np.diff(t_ns) <= 0):
+        raise EstimatorError(f"a board start needs 4 or more board poses at increasing times, got {len(t_ns)}")
+    t_imu = np.asarray(t_imu_ns, np.int64)
+    gyro, accel = np.asarray(gyro_rad_s, float), np.asarray(accel_m_s2, float)
+    if ((t_imu >= t_ns[0]) & (t_imu <= t_ns[-1])).sum() < 10:
+        raise EstimatorError("a board start: too few IMU samples over the board's views")
+    R_bc, t_bc = T_imu_cam[:3, :3], T_imu_cam[:3, 3]
+    pieces = [_imu_between(t_imu, gyro, accel, a, b) for a, b in zip(t_ns, t_ns[1:])]
+    R_c0_b = T_board_cam[:, :3, :3] @ R_bc.T  # "c0" is the board here
+    bias = _gyro_bias(pieces, R_c0_b, noise)
+    _check_rotations(pieces, R_c0_b, bias, noise, settings)
+    deltas = [_preintegrate(piece, bias, noise) for piece in pieces]
+    p_c = T_board_cam[:, :3, 3]
+    v, g, _, g_norm0 = _align(p_c, R_c0_b, t_bc, deltas, noise.gravity_m_s2, settings, scale=1.0)
+    return _in_world(t_ns, R_c0_b, p_c - R_c0_b @ t_bc, v, g, bias, 1.0, g_norm0)
+
+
+def _in_world(t_ns, R_c0_b, p_b, v, g, bias, scale: float, g_norm0: float) -> Initialization:
+    """The window in the world frame: ``c0`` rotated so gravity points along ``-z``, the first IMU at the origin."""
     R_w_c0, _ = Rotation.align_vectors([[0.0, 0.0, -1.0]], [g / np.linalg.norm(g)])
     R_w = R_w_c0.as_matrix()
-    p_b = s * T_c0_c[:, :3, 3] - R_c0_b @ t_bc
-    T = np.tile(np.eye(4), (len(frames), 1, 1))
+    T = np.tile(np.eye(4), (len(t_ns), 1, 1))
     T[:, :3, :3] = R_w @ R_c0_b
     T[:, :3, 3] = (p_b - p_b[0]) @ R_w.T
-    return Initialization(np.array([f.t_ns for f in frames], np.int64), T, v @ R_w.T, bias, s, g_norm0)
+    T_world_c0 = np.eye(4)
+    T_world_c0[:3, :3], T_world_c0[:3, 3] = R_w, -R_w @ p_b[0]
+    return Initialization(np.asarray(t_ns, np.int64), T, v @ R_w.T, bias, scale, g_norm0, T_world_c0)
 
 
 # --- 1. visual structure from motion ----------------------------------------------------------
@@ -277,14 +327,26 @@ def _gyro_bias(pieces, R_c0_b: np.ndarray, noise: ImuNoise) -> np.ndarray:
     return bias
 
 
+def _check_rotations(pieces, R_c0_b: np.ndarray, bias: np.ndarray, noise: ImuNoise, settings: InitSettings) -> None:
+    """The camera's rotations must agree with the gyro's once the bias is out, or the calibration is wrong."""
+    r = _rotation_residuals(pieces, R_c0_b, bias, noise).reshape(-1, 3)
+    rms_deg = float(np.degrees(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))))
+    if rms_deg > settings.max_rotation_disagreement_deg:
+        raise CalibrationMismatch(
+            f"the camera's rotations between keyframes disagree with the gyroscope's by {rms_deg:.1f} deg RMS even "
+            f"with the best gyro bias ({np.linalg.norm(bias):.3f} rad/s): the camera-IMU calibration is wrong; check "
+            f"T_imu_cam's direction (T_<imu>_<cam>, the camera's pose in the IMU frame) and axes, and the time offset")
+
+
 # --- 3-4. velocities, gravity, scale -----------------------------------------------------------
 
 
 def _align(p_c: np.ndarray, R_c0_b: np.ndarray, t_bc: np.ndarray, deltas, g_nominal: float,
-           settings: InitSettings):
-    """``(v (N, 3), g (3,), s, |g| before refinement)`` in ``c0`` (module docstring, steps 3-4)."""
+           settings: InitSettings, scale: float | None = None):
+    """``(v (N, 3), g (3,), s, |g| before refinement)`` in ``c0`` (module docstring, steps 3-4); with
+    ``scale`` the positions' scale is known (a board's) and only velocities and gravity are solved for."""
     n = len(p_c)
-    x = _solve_alignment(p_c, R_c0_b, t_bc, deltas, n, None)
+    x = _solve_alignment(p_c, R_c0_b, t_bc, deltas, n, None, scale)
     g = x[3 * n:3 * n + 3]
     g_norm0 = float(np.linalg.norm(g))
     if abs(g_norm0 - g_nominal) > settings.max_gravity_error_m_s2 or x[-1] <= 0:
@@ -294,7 +356,7 @@ def _align(p_c: np.ndarray, R_c0_b: np.ndarray, t_bc: np.ndarray, deltas, g_nomi
     g_hat = g / g_norm0
     for _ in range(4):
         B = _tangent_basis(g_hat)
-        x = _solve_alignment(p_c, R_c0_b, t_bc, deltas, n, (g_nominal * g_hat, B))
+        x = _solve_alignment(p_c, R_c0_b, t_bc, deltas, n, (g_nominal * g_hat, B), scale)
         g = g_nominal * g_hat + B @ x[3 * n:3 * n + 2]
         g_hat = g / np.linalg.norm(g)
     if x[-1] <= 0:
@@ -309,8 +371,9 @@ def _tangent_basis(g_hat: np.ndarray) -> np.ndarray:
     return np.column_stack([b1, np.cross(g_hat, b1)])
 
 
-def _solve_alignment(p_c, R_c0_b, t_bc, deltas, n: int, gravity) -> np.ndarray:
-    """Least squares in ``[v_0 .. v_n-1, g (3) or w (2), s]``; ``gravity = (g0, B)`` fixes ``g = g0 + B w``."""
+def _solve_alignment(p_c, R_c0_b, t_bc, deltas, n: int, gravity, scale: float | None = None) -> np.ndarray:
+    """Least squares in ``[v_0 .. v_n-1, g (3) or w (2), s]``; ``gravity = (g0, B)`` fixes ``g = g0 + B w``,
+    and a known ``scale`` is ``s`` (then not solved for, but returned in its place)."""
     n_g = 3 if gravity is None else 2
     A = np.zeros((6 * (n - 1), 3 * n + n_g + 1))
     b = np.zeros(6 * (n - 1))
@@ -332,4 +395,7 @@ def _solve_alignment(p_c, R_c0_b, t_bc, deltas, n: int, gravity) -> np.ndarray:
             A[rows, 3 * n:3 * n + 2], A[rows_v, 3 * n:3 * n + 2] = G_p @ B, G_v @ B
             b[rows] -= G_p @ g0
             b[rows_v] -= G_v @ g0
-    return np.linalg.lstsq(A, b, rcond=None)[0]
+    if scale is None:
+        return np.linalg.lstsq(A, b, rcond=None)[0]
+    x = np.linalg.lstsq(A[:, :-1], b - A[:, -1] * scale, rcond=None)[0]
+    return np.append(x, scale)

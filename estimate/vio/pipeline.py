@@ -2,6 +2,10 @@
 
 How it starts, without ground truth:
 
+0. **board** -- when the camera saw a board of known size (``add_board_view``: its PnP poses, the
+   SLAM 3D gaze protocol's chessboard at the session's start), from ``board_views`` of them
+   (:func:`estimate.vio.initialization.initialize_from_board`: the scale is the board's, and the
+   world is tied to the board, :attr:`VioPipeline.T_world_board`, hence to the room);
 1. **still** -- when the IMU's first ``static_window_s`` rest (:func:`estimate.vio.imu.static_start`),
    the back end starts there at rest;
 2. **moving** -- otherwise (a head-mounted rig is never still: the head sways), each new frame
@@ -18,7 +22,11 @@ since it. Other frames only pass; the IMU carries the pose between keyframes
 (:meth:`estimate.vio.backend.VioBackend.predict_at`). When the keyframes see fewer than
 ``lost_features`` features for ``lost_after_s`` (the camera covered, a blank wall), tracking is
 lost: the back end is dropped, the event logged, and the start above runs again on what follows
-(in a new world frame: VIO cannot tie it to the old one without the room's anchor).
+(in a new world frame: VIO cannot tie it to the old one without the room's anchor). A shorter
+blackout the IMU bridges (2 s on EuRoC: 0.15 m of drift at most, then the tracks take over).
+A start that finds the camera's rotations disagreeing with the gyro's
+(:class:`estimate.vio.initialization.CalibrationMismatch`) ``max_calibration_mismatches`` times
+in a row raises ConfigError: a wrong camera-IMU calibration is an error, not a wait for motion.
 
 The defaults keep every frame of a 20 Hz
 camera and every other of a 30 Hz one: on EuRoC's excerpt a 10 px parallax rule (VINS-Mono's)
@@ -33,10 +41,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acquire.errors import EstimatorError
+from acquire.errors import ConfigError, EstimatorError
 from estimate.vio.backend import BackendSettings, VioBackend, VioState
 from estimate.vio.imu import ImuNoise, static_start
-from estimate.vio.initialization import InitSettings, initialize
+from estimate.vio.initialization import CalibrationMismatch, InitSettings, initialize, initialize_from_board
 from estimate.vio.inputs import FeatureFrame
 
 __all__ = ["PipelineSettings", "VioPipeline"]
@@ -49,13 +57,18 @@ class PipelineSettings:
     init_stride: int = 3
     init_rotation_sd_rad: float = 0.03  # the dynamic start's tilt is good to about a degree
     init_velocity_sd_m_s: float = 0.15  # and its velocity to the scale's ~20 %
+    board_views: int = 15  # a board start waits for this many views (0.5 s of a 30 Hz camera) ...
+    max_board_views: int = 60  # ... and uses at most the first this many
+    board_rotation_sd_rad: float = 0.005  # a board start's tilt: good to a few tenths of a degree
+    board_velocity_sd_m_s: float = 0.05
     keep_imu_s: float = 10.0  # IMU history kept for the start
     min_keyframe_gap_s: float = 0.045  # keyframes at most ~22 Hz: every other frame of a 30 Hz camera
     keyframe_parallax_px: float = 0.0  # VINS-Mono's MIN_PARALLAX is 10; here every frame past the gap counts
     keyframe_track_ratio: float = 0.5
     max_keyframe_gap_s: float = 0.1
+    max_calibration_mismatches: int = 10  # starts in a row that find the camera-IMU calibration wrong: an error
     lost_features: int = 8  # a keyframe with fewer tracked features than this has lost the view ...
-    lost_after_s: float = 1.0  # ... and after this long of it the estimate starts again
+    lost_after_s: float = 3.0  # ... and after this long of it the estimate starts again (shorter: the IMU bridges)
 
 
 class VioPipeline:
@@ -71,7 +84,11 @@ class VioPipeline:
         self.backend = self._new_backend()
         self.restarts = 0  # times tracking was lost and the estimate started again
         self.events: list[tuple[int, str]] = []  # (t_ns, what happened) about the start
-        self.start_kind = ""  # still | moving, once started
+        self.start_kind = ""  # board | still | moving, once started
+        self.T_world_board: np.ndarray | None = None  # a board start's board in the world frame
+        self._board_views: list[tuple[int, np.ndarray]] = []  # (t_ns, T_cam_board) before the start
+        self._board_given_up = False  # a board start failed on every view it could take
+        self._mismatches = 0  # starts in a row that found the camera and the IMU disagreeing
         self._imu: deque = deque()
         self._frames: deque = deque(maxlen=settings.init_keyframes * settings.init_stride)
         self._static_tried = False
@@ -91,6 +108,16 @@ class VioPipeline:
         while self._imu and sample[0] - self._imu[0][0] > self.settings.keep_imu_s * 1e9:
             self._imu.popleft()
 
+    def add_board_view(self, t_ns: int, T_cam_board: np.ndarray) -> None:
+        """A view of the anchoring board (its PnP pose in the camera) at ``t_ns`` on the IMU's time line;
+        views after the start are not needed."""
+        if self.wants_board_views:
+            self._board_views.append((int(t_ns), np.asarray(T_cam_board, float)))
+
+    @property
+    def wants_board_views(self) -> bool:
+        return not (self.started or self._board_given_up) and len(self._board_views) < self.settings.max_board_views
+
     def add_frame(self, frame: FeatureFrame) -> VioState | None:
         if self.started:
             if not self._is_keyframe(frame):
@@ -101,6 +128,8 @@ class VioPipeline:
             self._keyframe = frame
             return state
         self._frames.append(frame)
+        if len(self._board_views) >= self.settings.board_views and self._start_on_board():
+            return None
         if not self._static_tried and self._imu and frame.t_ns - self._imu[0][0] >= self.settings.static_window_s * 1e9:
             self._static_tried = True
             if self._start_still():
@@ -123,7 +152,7 @@ class VioPipeline:
         self._keyframe = self._lost_since = None
         self._frames.clear()
         self._static_tried = False
-        self.start_kind = ""
+        self.start_kind, self.T_world_board = "", None  # the new world is not tied to the board
         return True
 
     def _is_keyframe(self, frame: FeatureFrame) -> bool:
@@ -161,6 +190,39 @@ class VioPipeline:
         self._catch_up(start.t_ns)
         return True
 
+    def _start_on_board(self) -> bool:
+        s = self.settings
+        t_views = np.array([t for t, _ in self._board_views], np.int64)
+        T_board_cam = np.linalg.inv(np.stack([T for _, T in self._board_views]))
+        t, gyro, accel = self._imu_arrays()
+        try:
+            init = initialize_from_board(t_views, T_board_cam, t, gyro, accel, self.T_imu_cam, noise=self.noise,
+                                         settings=self.init_settings)
+        except EstimatorError as exc:
+            self._failed_start(exc)
+            self._event(int(t_views[-1]), f"no board start: {exc}")
+            if len(t_views) >= s.max_board_views:  # every view it will get: the other starts then
+                self._board_views, self._board_given_up = [], True
+            return False
+        R, p, v = init.T_world_imu[0, :3, :3], init.T_world_imu[0, :3, 3], init.velocity_world_m_s[0]
+        t0_ns = int(t_views[0])
+        self.backend.start(t0_ns, R, init.gyro_bias_rad_s, position_m=p, velocity_m_s=v,
+                           rotation_sd_rad=s.board_rotation_sd_rad, velocity_sd_m_s=s.board_velocity_sd_m_s)
+        self._hand_over(t0_ns)
+        self.start_kind, self.T_world_board = "board", init.T_world_board
+        self._keyframe = None
+        self._event(int(t_views[-1]), f"started on the board: {len(t_views)} views over "
+                                      f"{(t_views[-1] - t_views[0]) * 1e-9:.2f} s, gyro bias "
+                                      f"{np.round(init.gyro_bias_rad_s, 4).tolist()} rad/s")
+        self._catch_up(t0_ns)
+        return True
+
+    def _failed_start(self, exc: EstimatorError) -> None:
+        """A start that failed for a wrong calibration, again and again, is an error, not a wait for motion."""
+        self._mismatches = self._mismatches + 1 if isinstance(exc, CalibrationMismatch) else 0
+        if self._mismatches >= self.settings.max_calibration_mismatches:
+            raise ConfigError(f"the VIO cannot start: {self._mismatches} tries in a row found that {exc}")
+
     def _catch_up(self, t_ns: int) -> None:
         """The frames already here after the start become keyframes by the usual rule (their poses were
         not asked for when they came)."""
@@ -179,6 +241,7 @@ class VioPipeline:
             init = initialize(window, t, gyro, accel, self.T_imu_cam, self.focal_px, noise=self.noise,
                               settings=self.init_settings)
         except EstimatorError as exc:
+            self._failed_start(exc)
             self._event(window[-1].t_ns, str(exc))
             return
         # the back end starts at the window's first frame and takes the window's frames again as its

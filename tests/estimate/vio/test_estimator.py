@@ -137,3 +137,16 @@ def test_the_head_pose_from_the_fisheye_images_themselves(tmp_path):
     ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses], t_true, p_true)
     print(f"slam3d images, 16 s: {len(poses)} poses, RMS ATE {ate.rmse_m:.3f} m")
     assert len(poses) > 100 and ate.rmse_m < 0.12  # 0.066 m, about twice what the simulated tracks give
+
+
+def test_a_log_without_the_cameras_imu_is_an_error(tmp_path, capsys):
+    """Feature frames for 2 s and not one IMU sample on the IMU topic: a clear error naming the option to set."""
+    from estimate.vio.inputs import gtsam_eqvio_csv
+
+    log = tmp_path / "euroc.mcap"
+    assert main(["import", "eqvio", str(gtsam_eqvio_csv()), "--out", str(log)]) == 0
+    assert main(["replay", str(log), "--estimator", "vio", "--option", "vio.imu_topic=/imu0/imu",
+                 "--out", str(tmp_path / "vio.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "without one IMU sample on /imu0/imu" in err and "vio.imu_topic=TOPIC" in err
+    assert not (tmp_path / "vio.mcap").exists()  # a failed replay leaves no half-written output

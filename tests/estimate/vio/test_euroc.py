@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from acquire.errors import ConfigError
 from estimate.trajectory_error import absolute_trajectory_error
 from estimate.vio.backend import VioBackend
 from estimate.vio.imu import static_start
@@ -80,24 +81,61 @@ def test_a_start_in_flight_initialises_like_vins_mono(inputs, truth):
     assert online.rmse_m < 0.15
 
 
-@pytest.mark.external
-def test_lost_tracking_starts_the_estimate_again(inputs, truth):
-    """1.5 s with no features mid-flight (a covered camera): the estimate is dropped, logged, and starts again."""
+def blinded(inputs, frames: range):
+    """The inputs with no features in ``frames`` (a covered camera)."""
     from dataclasses import replace
 
     from estimate.vio.inputs import FeatureFrame
+
+    return replace(inputs, frames=[FeatureFrame(f.t_ns, f.ids[:0], f.xy_norm[:0]) if k in frames else f
+                                   for k, f in enumerate(inputs.frames)])
+
+
+@pytest.mark.external
+def test_a_two_second_blackout_is_bridged_by_the_imu(inputs, truth):
+    """2 s with no features mid-flight: the IMU carries the estimate (no restart), the tracks take over again."""
     from estimate.vio.pipeline import VioPipeline
 
-    blind = range(300, 330)
-    frames = [FeatureFrame(f.t_ns, f.ids[:0], f.xy_norm[:0]) if k in blind else f for k, f in enumerate(inputs.frames)]
+    blind = blinded(inputs, range(300, 340))
     pipeline = VioPipeline(inputs.T_imu_cam, inputs.focal_px)
-    states = feed(replace(inputs, frames=frames), pipeline)
+    states = feed(blind, pipeline)
+    assert pipeline.restarts == 0 and len(states) > 500
+    t_gt, p_gt = truth[:, 0].astype(np.int64), truth[:, 1:4]
+    ate = absolute_trajectory_error([s.t_ns for s in states], [s.T_world_imu[:3, 3] for s in states], t_gt, p_gt)
+    t_dark, t_light = inputs.frames[300].t_ns, inputs.frames[340].t_ns
+    during, after = (ate.t_ns >= t_dark) & (ate.t_ns < t_light), ate.t_ns >= t_light
+    print(f"2 s blind: {ate.errors_m[during].max():.3f} m at most while blind, RMS {ate.rmse_m:.3f} m over all")
+    # the MAV flies on at ~1 m/s; the IMU alone drifts to 0.15 m in the 2 s, the tracks pull it back
+    assert ate.errors_m[during].max() < 0.25 and np.sqrt(np.mean(ate.errors_m[after] ** 2)) < 0.06
+
+
+@pytest.mark.external
+def test_lost_tracking_starts_the_estimate_again(inputs, truth):
+    """4 s with no features mid-flight (longer than the IMU is trusted): the estimate is dropped, logged, and
+    starts again."""
+    from estimate.vio.pipeline import VioPipeline
+
+    blind = blinded(inputs, range(300, 380))
+    frames = blind.frames
+    pipeline = VioPipeline(inputs.T_imu_cam, inputs.focal_px)
+    states = feed(blind, pipeline)
     reasons = [what for _, what in pipeline.events]
     assert pipeline.restarts == 1 and any(r.startswith("tracking lost") for r in reasons)
     starts = [r.split(":")[0] for r in reasons if r.startswith(("started", "tracking lost"))]
     assert starts == ["started still", "tracking lost", "started moving"]
-    after = [s for s in states if s.t_ns > frames[330].t_ns]
-    assert len(after) > 150  # it started again once the camera saw and the rig moved
+    after = [s for s in states if s.t_ns > frames[380].t_ns]
+    assert len(after) > 100  # it started again once the camera saw and the rig moved
     t_gt, p_gt = truth[:, 0].astype(np.int64), truth[:, 1:4]
     again = absolute_trajectory_error([s.t_ns for s in after], [s.T_world_imu[:3, 3] for s in after], t_gt, p_gt)
     assert again.rmse_m < 0.15
+
+
+def test_a_wrong_camera_imu_calibration_is_an_error_not_a_drift(inputs):
+    """T_imu_cam given the wrong way round (T_cam_imu): the camera's rotations disagree with the gyro's by 3 deg
+    per keyframe interval, so the start refuses, and after ten such tries the VIO stops with the reason."""
+    from estimate.vio.pipeline import VioPipeline
+
+    pipeline = VioPipeline(np.linalg.inv(inputs.T_imu_cam), inputs.focal_px)
+    with pytest.raises(ConfigError, match="10 tries in a row .* camera-IMU calibration is wrong"):
+        feed(inputs, pipeline, from_frame=150)  # in flight: no static start, which the camera plays no part in
+    assert not pipeline.started

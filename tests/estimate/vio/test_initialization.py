@@ -1,7 +1,7 @@
 """VINS-Mono's initialisation on a simulated moving rig: the gravity direction, velocity, scale and gyro bias it finds.
 
-The rig (drivers.sim: a head trajectory swaying and turning, ``simulate_imu`` with the ZR300's noise
-and a gyro bias, world y up) carries a camera looking ahead at 200 landmarks 2-6 m away; features
+The rig (drivers.sim: a head trajectory swaying and turning, ``simulate_imu`` with the ZR300's
+BMI055 noise and a gyro bias, world y up) carries a camera looking ahead at 200 landmarks 2-6 m away; features
 are their normalised projections with 0.5 px of noise at a 450 px focal length. No truth goes in.
 """
 
@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from acquire.errors import EstimatorError
 from acquire.frames import make_transform
-from drivers.sim.imu import ImuNoise as SimImuNoise
-from drivers.sim.imu import simulate_imu
+from drivers.sim.imu import BMI055, simulate_imu
 from drivers.sim.trajectory import HeadTrajectory, Sinusoids
-from estimate.vio.imu import ImuNoise
-from estimate.vio.initialization import initialize
+from estimate.vio.imu import IMU_PRESETS
+from estimate.vio.initialization import initialize, initialize_from_board
 from estimate.vio.inputs import FeatureFrame
 
 FOCAL_PX = 450.0
@@ -24,10 +24,8 @@ FOCAL_PX = 450.0
 T_HEAD_IMU = np.eye(4)
 T_IMU_CAM = make_transform(np.diag([-1.0, -1.0, 1.0]), [0.0, 0.02, 0.05])
 BIAS = np.array([0.004, -0.006, 0.003])
-SIM_NOISE = SimImuNoise()
-# the estimator's noise: the ZR300's, with the simulated lab's gravity
-NOISE = ImuNoise(SIM_NOISE.gyro_noise_rad_s_sqrt_hz, SIM_NOISE.gyro_bias_walk_rad_s2_sqrt_hz,
-                 SIM_NOISE.accel_noise_m_s2_sqrt_hz, SIM_NOISE.accel_bias_walk_m_s3_sqrt_hz, 9.80665)
+SIM_NOISE = BMI055  # the ZR300's IMU as its datasheet gives it
+NOISE = IMU_PRESETS["zr300"]  # the estimator's: twice that, with the simulated lab's gravity
 
 
 def moving_rig(seed=0, amplitude_m=0.15):
@@ -53,9 +51,8 @@ def moving_rig(seed=0, amplitude_m=0.15):
 def test_gravity_velocity_scale_and_gyro_bias_from_a_moving_window():
     trajectory, (t, gyro, accel), frames = moving_rig()
     init = initialize(frames[:12], t, gyro, accel, T_IMU_CAM, FOCAL_PX, noise=NOISE)
-    # the gyro's white noise alone leaves sigma_g / sqrt(window) per axis on the bias: 3 of those
-    window_s = (init.t_ns[-1] - init.t_ns[0]) * 1e-9
-    assert np.allclose(init.gyro_bias_rad_s, BIAS, atol=3 * NOISE.gyro_noise_rad_s_sqrt_hz / np.sqrt(window_s))
+    # the visual rotations' error (0.5 px at 450 px over 1.65 s) dominates the gyro's: ~2.3 mrad/s at most here
+    assert np.allclose(init.gyro_bias_rad_s, BIAS, atol=0.003)
     times = init.t_ns * 1e-9
     R_world_head = trajectory.rotation_world_head(times).as_matrix()
     up_true = np.einsum("nji,j->ni", R_world_head, [0.0, 1.0, 0.0])  # the sim's up in the IMU frame
@@ -63,13 +60,12 @@ def test_gravity_velocity_scale_and_gyro_bias_from_a_moving_window():
     assert np.degrees(np.arccos(np.clip((up_true * up_found).sum(axis=1), -1, 1))).max() < 1.0
     speed_true = np.linalg.norm(trajectory.position_world(times, 1), axis=1)
     speed_found = np.linalg.norm(init.velocity_world_m_s, axis=1)
-    # the ZR300's accelerometer noise (0.08 m/s^2 / sqrt(Hz)) moves each 0.15 s interval's velocity by ~0.03 m/s
-    assert np.abs(speed_found - speed_true).max() < 0.1
+    assert np.abs(speed_found - speed_true).max() < 0.03
     travelled_true = np.linalg.norm(trajectory.position_world(times[-1:])[0] - trajectory.position_world(times[:1])[0])
     travelled = np.linalg.norm(init.T_world_imu[-1, :3, 3] - init.T_world_imu[0, :3, 3])
-    # the scale from 1.65 s of that accelerometer: good to a few % (3.4 % here), which the back end then refines
-    assert travelled == pytest.approx(travelled_true, rel=0.1)
-    assert init.gravity_norm_before_refinement_m_s2 == pytest.approx(9.81, abs=0.5)
+    # the scale from 1.65 s of swaying: within 2 % (0.x % here), which the back end then refines
+    assert travelled == pytest.approx(travelled_true, rel=0.02)
+    assert init.gravity_norm_before_refinement_m_s2 == pytest.approx(9.81, abs=0.2)
 
 
 def test_a_window_without_parallax_or_tracks_says_what_is_missing():
@@ -82,3 +78,31 @@ def test_a_window_without_parallax_or_tracks_says_what_is_missing():
         initialize(few, t, gyro, accel, T_IMU_CAM, FOCAL_PX, noise=NOISE)
     with pytest.raises(EstimatorError, match="at least 4 keyframes"):
         initialize(frames[:2], t, gyro, accel, T_IMU_CAM, FOCAL_PX, noise=NOISE)
+
+
+def test_a_board_start_fixes_the_scale_and_ties_the_world_to_the_board():
+    """A rig that only sways by 2 cm while its camera sees a board (PnP poses with 1 mm and 0.05 deg of noise):
+    the scale is the board's, so gravity, velocities and the board's place in the world come out regardless."""
+    trajectory, (t, gyro, accel), _ = moving_rig(amplitude_m=0.02)
+    rng = np.random.default_rng(3)
+    T_sim_board = make_transform(np.diag([-1.0, -1.0, 1.0]), [0.2, 1.5, 1.5])  # facing the rig, 1.5 m ahead
+    t_frames = np.arange(0.0, 1.5, 1 / 30.0)
+    T_sim_imu = trajectory.transforms_world_head(t_frames) @ T_HEAD_IMU
+    T_board_cam = np.linalg.inv(T_sim_board) @ T_sim_imu @ T_IMU_CAM
+    for T in T_board_cam:  # the PnP's errors
+        T[:3, :3] = T[:3, :3] @ Rotation.from_rotvec(rng.normal(0, np.radians(0.05), 3)).as_matrix()
+        T[:3, 3] += rng.normal(0, 0.001, 3)
+    init = initialize_from_board(np.round(t_frames * 1e9).astype(np.int64), T_board_cam, t, gyro, accel, T_IMU_CAM,
+                                 noise=NOISE)
+    assert init.scale == 1.0 and init.T_world_board is not None
+    # 45 board poses with 0.05 deg errors each, 33 ms apart: 3.2 mrad/s at most here (the back end refines it)
+    assert np.allclose(init.gyro_bias_rad_s, BIAS, atol=0.004)
+    # the found world is the simulated one up to a rotation about gravity: its board ties them together
+    T_world_sim = init.T_world_board @ np.linalg.inv(T_sim_board)
+    up_sim_in_world = T_world_sim[:3, :3] @ [0.0, 1.0, 0.0]
+    assert np.degrees(np.arccos(up_sim_in_world[2])) < 0.5  # gravity within half a degree
+    T_expected = T_world_sim @ T_sim_imu
+    position_error_m = np.linalg.norm(init.T_world_imu[:, :3, 3] - T_expected[:, :3, 3], axis=1)
+    assert position_error_m.max() < 0.005
+    speed_true = trajectory.position_world(t_frames, 1) @ T_world_sim[:3, :3].T
+    assert np.abs(init.velocity_world_m_s - speed_true).max() < 0.03

@@ -1,0 +1,66 @@
+"""Anchoring the VIO to the room through one chessboard, as the SLAM 3D gaze system does.
+
+At the session's start a board of known size stands where the head-mounted SLAM camera and the
+static room camera (the Kinect) both see it. The SLAM camera's views of it start the VIO with the
+board's metric scale (:func:`estimate.vio.initialization.initialize_from_board`), which places the
+board in the VIO's gravity-aligned world: ``T_world_board``. The room camera's view gives
+``T_room_board``. The paper's chain ``T_k_s,t = T_k_c @ T_c_s,t`` (k Kinect, c chessboard, s SLAM
+camera) then holds for every later pose through
+
+    T_room_world = T_room_board @ inv(T_world_board),    T_room_imu,t = T_room_world @ T_world_imu,t.
+
+A view is a detection (:func:`calibrate.boards.detect_board`) and a PnP pose
+(:func:`calibrate.board_poses.board_pose_pnp`) through the camera's own ``CameraCalibration``
+(``plumb_bob`` or ``kannala_brandt``); views whose corners reproject worse than
+``max_rms_px`` are refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from acquire.errors import ConfigError
+from acquire.messages import CameraCalibration
+
+__all__ = ["BoardView", "BoardViewer", "room_from_world"]
+
+
+@dataclass(frozen=True)
+class BoardView:
+    T_cam_board: np.ndarray  # (4, 4)
+    rms_px: float  # the corners' reprojection RMS
+
+
+class BoardViewer:
+    """Finds the board ``board`` (text such as ``chessboard:9x6:0.12``) in one camera's images."""
+
+    def __init__(self, board: str, calibration: CameraCalibration, *, max_rms_px: float = 1.0) -> None:
+        from calibrate.board_poses import MODELS, CameraIntrinsics
+        from calibrate.boards import parse_board
+
+        self.board = parse_board(board)
+        if calibration.distortion_model not in MODELS:
+            raise ConfigError(f"camera {calibration.frame_id!r}: distortion model {calibration.distortion_model!r}; "
+                              f"a board view needs {' or '.join(MODELS)}")
+        self.intrinsics = CameraIntrinsics(calibration.frame_id, np.asarray(calibration.K, float).reshape(3, 3),
+                                           np.asarray(calibration.D, float).reshape(-1), calibration.distortion_model,
+                                           (int(calibration.width), int(calibration.height)))
+        self.max_rms_px = max_rms_px
+
+    def view(self, image: np.ndarray) -> BoardView | None:
+        """The board's pose in this image, or None when it is not there (or fits too badly)."""
+        from calibrate.board_poses import board_pose_pnp
+        from calibrate.boards import detect_board
+
+        detection, _ = detect_board(image, self.board)
+        if detection is None or len(detection.ids) < self.board.n_corners:
+            return None
+        T_cam_board, rms_px = board_pose_pnp(detection, self.intrinsics)
+        return BoardView(T_cam_board, rms_px) if rms_px <= self.max_rms_px else None
+
+
+def room_from_world(T_room_board: np.ndarray, T_world_board: np.ndarray) -> np.ndarray:
+    """``T_room_world``: the VIO's world in the room, through the board both saw (module docstring)."""
+    return np.asarray(T_room_board, float) @ np.linalg.inv(np.asarray(T_world_board, float))
