@@ -42,6 +42,8 @@ solver restart. Anchored to the room: ``/vio/anchor`` (``T_<room>_vio_world``, o
 
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -124,6 +126,28 @@ def normalised_coordinates(uv_px: np.ndarray, calibration: CameraCalibration) ->
                          f"the VIO reads plumb_bob and kannala_brandt")
 
 
+@dataclass
+class FrameTiming:
+    """Wall time per camera frame: the front end (undistortion, tracking, board views) and the back end (the
+    pipeline: its start, then the smoother's keyframe updates)."""
+
+    frames: int = 0
+    keyframes: int = 0
+    front_end_s: float = 0.0
+    back_end_s: float = 0.0
+
+    def add(self, front_end_s: float, back_end_s: float, *, keyframe: bool) -> None:
+        self.frames += 1
+        self.keyframes += keyframe
+        self.front_end_s += front_end_s
+        self.back_end_s += back_end_s
+
+    def summary(self) -> str:
+        per_key_ms = 1e3 / max(self.keyframes, 1)
+        return (f"timing: {self.frames} frames, {self.keyframes} keyframes; per keyframe {self.front_end_s * per_key_ms:.1f} "
+                f"ms front end, {self.back_end_s * per_key_ms:.1f} ms back end")
+
+
 def _frame_transform(t_ns: int, parent: str, child: str, T_parent_child: np.ndarray) -> FrameTransform:
     q = Rotation.from_matrix(T_parent_child[:3, :3]).as_quat(canonical=True)
     return FrameTransform(t_ns, parent, child, tuple(T_parent_child[:3, 3]), tuple(q))
@@ -180,6 +204,7 @@ class VioEstimator(Estimator):
         self._failures: list = []  # the back end's failure list that _reported counts in
         self._imu_samples = 0
         self._first_frame_ns = 0
+        self.timing = FrameTiming()
 
     def start(self, metadata: dict[str, dict[str, str]], attachments: dict[str, bytes]) -> None:
         if self.T_imu_cam is None:
@@ -219,6 +244,7 @@ class VioEstimator(Estimator):
             T, _ = self._pipeline.backend.predict_at(msg.log_time_ns)
             return [("/vio/imu_pose", self._transform(msg.log_time_ns, T))]
         t_ns = msg.log_time_ns + int(round(self.t_offset_s * 1e9))  # the frame on the IMU's time line
+        began = time.perf_counter()
         if msg.topic == self.image_topic and isinstance(record, Image) and self._pipeline.wants_board_views \
                 and self._board_viewer is not None:
             view = self._board_viewer.view(record.pixels)
@@ -234,8 +260,15 @@ class VioEstimator(Estimator):
         else:
             return []
         self._check_imu(frame.t_ns)
+        tracked = time.perf_counter()
         state = self._pipeline.add_frame(frame)
+        self.timing.add(tracked - began, time.perf_counter() - tracked, keyframe=state is not None)
         return self._log_lines() + ([] if state is None else self._pose_outputs(state))
+
+    def finish(self) -> list[Output]:
+        if not self.timing.frames:
+            return []
+        return [("/vio/log", LogLine(self._last_keyframe_ns, LogLevel.INFO, self.timing.summary(), name="vio"))]
 
     def _check_imu(self, t_frame_ns: int) -> None:
         """Frames for ``NO_IMU_S`` without one IMU sample: the IMU topic is wrong or empty (an error, not a wait)."""
