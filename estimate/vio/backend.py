@@ -30,11 +30,11 @@ Each keyframe is one update. A track enters once it has ``min_observations`` key
 factor spans at most ``max_track_keyframes`` keyframes and half the window, then stays in the
 solver as it is while the track goes on in a new factor (no observation in both, so none counts
 twice). A factor that is replaced therefore never touches a marginalised keyframe. When GTSAM
-still fails an update (an "indeterminate" system, near the window's old end: its fixed-lag
-marginalisation, GTSAM issue #1638), the same factors go into a new solver at the old one's
-linearisation point, which eliminates them afresh (``rebuilds``); only when that fails too does a
-new solver start from the IMU's prediction for that keyframe with looser priors and new tracks
-(``failures``).
+still fails an update (an "indeterminate" system: on the simulated head it comes while the head
+barely moves, near the newest keyframes, with plain ISAM2 as well), the same factors go into a
+new solver at the old one's linearisation point, whose fresh elimination usually takes them
+(``rebuilds``); only when that fails too does a new solver start from the IMU's prediction for
+that keyframe with looser priors and new tracks (``failures``).
 """
 
 from __future__ import annotations
@@ -287,6 +287,8 @@ class VioBackend:
             new_slots = self._solve(graph, values, replaced, times)
         except RuntimeError as exc:  # GTSAM's IndeterminantLinearSystemException, among others
             why = _first_sentence(str(exc))
+            if s.window_s is None:
+                return self._restart(frame, predicted, bias, still, why)
             try:
                 new_slots = self._rebuild(graph, values, replaced, times)
             except RuntimeError:
@@ -340,16 +342,17 @@ class VioBackend:
             slots = list(self._isam.getISAM2Result().getNewFactorsIndices())
         for _ in range(self.settings.extra_iterations):
             self._isam.update()
-        self._factor_slots = self._isam.getFactors().size()
+        if self.settings.window_s is not None:  # (what a rebuild keeps: plain ISAM2 is never rebuilt)
+            self._factor_slots = self._isam.getFactors().size()
         return slots
 
     def _rebuild(self, graph, values, replaced: list[int], times: dict[int, int]) -> list[int]:
         """After a failed update: a new smoother from the old one's factors (its marginals included) at
         its linearisation point, with this keyframe's factors; the slots of ``graph``'s factors.
 
-        The fixed-lag smoother's Bayes tree can reach a state its marginalisation cannot handle
-        (GTSAM issue #1638) and then calls a well-posed system indeterminate; eliminating the same
-        factors afresh solves it, and keeps what the window knew. Raises RuntimeError when even that
+        An incremental update can call a system indeterminate that a fresh elimination (a new
+        ordering of the same factors) solves: on the simulated head-mounted rig ten updates of eleven
+        that fail are taken so, keeping what the window knew. Raises RuntimeError when even that
         fails (then :meth:`_restart`)."""
         gtsam = self._gtsam
         old = self._isam
