@@ -22,6 +22,8 @@ bench: setup
 	$(BIN)/python benchmarks/tobii_live.py
 	$(BIN)/python benchmarks/natnet_parse.py
 	$(BIN)/python benchmarks/camera_ingest.py
+	$(BIN)/python benchmarks/vio_euroc.py
+	$(BIN)/python benchmarks/vio_sim.py
 
 setup: system-deps $(VENV)/.installed
 
