@@ -205,11 +205,9 @@ class Session:
 
     def start(self) -> None:
         all_codecs()  # build the encoders now, not while the first samples wait on them
+        self._start_estimators()
         self.started_ns = self.clock.now_ns()
         self._write_session_metadata()
-        attachments = {name: data for name, _, data in self._attachments}
-        for estimator in self.estimators:
-            estimator.start(self._metadata, attachments)
         if self.estimators:  # on their own thread: a slow estimator must not hold up the disk
             self._estimator_queue = queue.Queue(maxsize=ESTIMATOR_BACKLOG)
             self._estimator_thread = threading.Thread(target=self._estimator_loop, name="gazerig-estimators",
@@ -237,6 +235,18 @@ class Session:
     def stop(self) -> None:
         """Ask every thread to finish; safe from a signal handler."""
         self._stop.set()
+
+    def _start_estimators(self) -> None:
+        """Each live estimator's start, before anything is recorded: one refusing its options or the rig's
+        calibrations ends the session there, and the log it would have begun is not left behind empty."""
+        attachments = {name: data for name, _, data in self._attachments}
+        try:
+            for estimator in self.estimators:
+                estimator.start(self._metadata, attachments)
+        except BaseException:
+            self._writer.close()
+            self.path.unlink(missing_ok=True)
+            raise
 
     def finish(self) -> SessionReport:
         """Stop the devices, drain the queue, write the summary; returns what was recorded."""

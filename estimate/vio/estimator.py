@@ -103,8 +103,9 @@ def imu_camera_from_log(attachments: dict[str, bytes], name: str = "") -> tuple[
     if len(candidates) == 1:
         return imu_camera_from_document(docs[candidates[0]], f"the log's calibration {candidates[0]!r}")
     if not candidates:
-        raise ConfigError("the vio estimator needs the camera-IMU calibration and the log carries none: give it with "
-                          "--option vio.imu_camera=FILE (from gazerig calibrate imu-camera)")
+        raise ConfigError("the vio estimator needs the camera-IMU calibration, and neither the log nor its rig carries "
+                          "one: give it with --option vio.imu_camera=FILE, or make the rig's (gazerig calibrate "
+                          "imu-camera LOG --rig RIG)")
     raise ConfigError(f"the log carries {len(candidates)} imu-camera calibrations ({', '.join(candidates)}): "
                       f"choose one with --option vio.imu_camera=NAME")
 

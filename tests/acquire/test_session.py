@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from acquire.device import ClockExchange, Device, Sample, StreamSpec
-from acquire.errors import DiskFullError
+from acquire.errors import ConfigError, DiskFullError
 from acquire.log_reader import LogReader
 from acquire.log_stats import summarize
 from acquire.log_writer import LogWriter
@@ -250,6 +250,19 @@ def test_a_failing_live_estimator_is_dropped_and_the_session_goes_on(tmp_path):
     with LogReader(path) as r:
         assert len(list(r.messages("/imu0/imu"))) > 150
         assert any("estimator bug" in line.message for line in r.records("/log"))
+
+
+class _Refusing(_Exploding):
+    def start(self, metadata, attachments):
+        raise ConfigError("this estimator needs a calibration the session does not carry")
+
+
+def test_a_live_estimator_refusing_to_start_ends_the_session_before_anything_is_recorded(tmp_path):
+    path = tmp_path / "s.mcap"
+    device = _imu("imu0", rate_hz=200.0)
+    with pytest.raises(ConfigError, match="does not carry"):
+        Session([device], path, estimators=[_Refusing()]).run(1.0)
+    assert not path.exists()  # no empty log left behind to mistake for a recording
 
 
 class _WrappingImu(SimulatedImu):

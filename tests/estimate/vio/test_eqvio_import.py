@@ -60,7 +60,7 @@ def test_the_calibration_the_vio_needs_is_found_or_asked_for(imported):
     assert imu_camera_from_log(attachments, "imu_camera")[2] == "imu0"
     with pytest.raises(ConfigError, match="carries: imu_camera"):
         imu_camera_from_log(attachments, "slam_camera_imu")
-    with pytest.raises(ConfigError, match="carries none"):
+    with pytest.raises(ConfigError, match="neither the log nor its rig carries one"):
         imu_camera_from_log({})
     two = {**attachments, "calibration/other/other.yaml": attachments["calibration/imu_camera/imu_camera.yaml"]}
     with pytest.raises(ConfigError, match="2 imu-camera calibrations .*vio.imu_camera=NAME"):
