@@ -99,6 +99,11 @@ def _first_sentence(message: str) -> str:
     return re.sub(r"\d{6,} \(Symbol: (\w+)\)", r"\1", text.split(". ")[0]).rstrip(".")
 
 
+def _midpoint(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The mean of two ``(gyro, accel)`` samples: the rate over the interval between them."""
+    return (a[0] + b[0]) / 2, (a[1] + b[1]) / 2
+
+
 def _keys(k: int) -> tuple[int, int, int]:
     import gtsam
 
@@ -205,7 +210,9 @@ class VioBackend:
         self._imu.append((int(t_ns), np.asarray(gyro_rad_s, float), np.asarray(accel_m_s2, float)))
 
     def _integrate_to(self, t_end_ns: int) -> None:
-        """Preintegrate the buffered samples up to ``t_end_ns``, each held until the next (zero-order hold)."""
+        """Preintegrate the buffered samples up to ``t_end_ns``: between two samples their mean (midpoint
+        integration, as VINS-Mono's: holding the first would lag a turning head's rotation by half a sample
+        period, 0.1 deg per keyframe at 50 deg/s^2), after the last one it held until ``t_end_ns``."""
         bias = self._state[1]
         while self._imu and self._imu[0][0] <= t_end_ns:
             t, gyro, accel = self._imu.popleft()
@@ -213,7 +220,7 @@ class VioBackend:
                 self._hold = (gyro, accel)  # before the start, or a repeat: it only sets the held value
                 continue
             if self._hold is not None:
-                self._step(self._hold, (t - self._t_integrated) * 1e-9, bias)
+                self._step(_midpoint(self._hold, (gyro, accel)), (t - self._t_integrated) * 1e-9, bias)
             self._hold, self._t_integrated = (gyro, accel), t
         if self._hold is not None and t_end_ns > self._t_integrated:
             self._step(self._hold, (t_end_ns - self._t_integrated) * 1e-9, bias)
@@ -221,7 +228,7 @@ class VioBackend:
 
     def predict_at(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """``(T_world_imu, velocity)`` at ``t_ns`` (after the last keyframe): its state carried on by the IMU
-        samples given since, each held until the next (the IMU-rate pose between keyframes)."""
+        samples given since, integrated as :meth:`_integrate_to` does (the IMU-rate pose between keyframes)."""
         if self._state is None:
             raise EstimatorError("the VIO back end has not started")
         nav, bias = self._state
@@ -231,7 +238,8 @@ class VioBackend:
             if t > t_ns:
                 break
             if t > t_last and hold is not None:
-                pim.integrateMeasurement(hold[1], hold[0], (t - t_last) * 1e-9)
+                gyro_mid, accel_mid = _midpoint(hold, (gyro, accel))
+                pim.integrateMeasurement(accel_mid, gyro_mid, (t - t_last) * 1e-9)
                 t_last = t
             hold = (gyro, accel)
             t_last = max(t_last, t)
