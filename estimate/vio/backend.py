@@ -26,7 +26,8 @@ the world ``v_k`` and the IMU biases ``b_k``. Factors:
 The solver is ISAM2 (Kaess et al. 2012), inside GTSAM's ``IncrementalFixedLagSmoother`` when
 ``window_s`` is set: keyframes older than the window are marginalised (their information stays as
 a linear prior on the rest), so the cost per keyframe stays bounded however long the recording.
-Each keyframe is one update. A track enters once it has ``min_observations`` keyframes; its
+Each keyframe is one update. A track enters once it has ``min_observations`` keyframes and its
+rays, turned into the world by the keyframes' rotations, part by ``min_parallax_deg``; its
 factor spans at most ``max_track_keyframes`` keyframes and half the window, then stays in the
 solver as it is while the track goes on in a new factor (no observation in both, so none counts
 twice). A factor that is replaced therefore never touches a marginalised keyframe. When GTSAM
@@ -57,6 +58,10 @@ class BackendSettings:
     pixel_sd_px: float = 1.0
     outlier_px: float = 6.0
     min_observations: int = 3
+    # a track's factor waits until its rays (rotation taken out) part by this much: with the head only
+    # turning, a track's triangulation is noise that pulls the translation (from a true start on the
+    # simulated head's first 4 s: 9 cm off without the wait, 2.6 cm with it; 1 deg starves the window)
+    min_parallax_deg: float = 0.5
     max_features: int = 150  # per keyframe: the tracks already in the solver first, then the longest
     max_track_keyframes: int = 40  # a track's factor spans at most this many keyframes, then a new one starts
     landmark_distance_threshold_m: float = 30.0
@@ -102,6 +107,12 @@ def _first_sentence(message: str) -> str:
 def _midpoint(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """The mean of two ``(gyro, accel)`` samples: the rate over the interval between them."""
     return (a[0] + b[0]) / 2, (a[1] + b[1]) / 2
+
+
+def _rays(xy_norm: np.ndarray) -> np.ndarray:
+    """Unit rays ``(x, y, 1) / |(x, y, 1)|`` of normalised image coordinates (N, 2)."""
+    rays = np.column_stack([np.asarray(xy_norm, float).reshape(-1, 2), np.ones(len(xy_norm))])
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
 
 def _keys(k: int) -> tuple[int, int, int]:
@@ -155,6 +166,8 @@ class VioBackend:
         self._t_key = 0
         self._key_times: list[int] = []
         self._tracks: dict[int, list[tuple[int, np.ndarray]]] = {}
+        self._first_rays: dict[int, np.ndarray] = {}  # each track segment's first ray, in the world
+        self._cos_min_parallax = float(np.cos(np.radians(settings.min_parallax_deg)))
         self._slots: dict[int, int] = {}  # track id -> its smart factor's index in the solver
         self._state = None  # (NavState, bias) of the last keyframe
         self._t_covariance = -(1 << 62)  # the last keyframe given its covariances
@@ -289,7 +302,8 @@ class VioBackend:
         if still:
             graph.add(gtsam.PriorFactorVector(v1, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
                 3, s.zero_velocity_sd_m_s)))
-        replaced, added = self._feature_factors(frame, k, graph)
+        R_world_cam = predicted.pose().rotation().matrix() @ self._T_imu_cam.rotation().matrix()
+        replaced, added = self._feature_factors(frame, k, graph, R_world_cam)
         times = {x1: frame.t_ns, v1: frame.t_ns, b1: frame.t_ns}
         try:
             new_slots = self._solve(graph, values, replaced, times)
@@ -420,6 +434,7 @@ class VioBackend:
         self.failures.append((int(frame.t_ns), why))
         self._isam = self._new_solver()
         self._tracks.clear()
+        self._first_rays.clear()
         self._slots.clear()
         self._k += 1
         self._key_times.append(int(frame.t_ns))
@@ -450,9 +465,15 @@ class VioBackend:
         rank = {t: (t not in self._slots, -len(self._tracks.get(t, ()))) for t, _ in features}
         return sorted(features, key=lambda f: rank[f[0]])[:self.settings.max_features]
 
-    def _feature_factors(self, frame: FeatureFrame, k: int, graph) -> tuple[list[int], list[int]]:
-        """Add each grown track's new smart factor to ``graph``; the solver slots they replace, and their ids."""
+    def _feature_factors(self, frame: FeatureFrame, k: int, graph, R_world_cam: np.ndarray
+                         ) -> tuple[list[int], list[int]]:
+        """Add each grown track's new smart factor to ``graph``; the solver slots they replace, and their ids.
+
+        ``R_world_cam`` is the keyframe's predicted camera rotation: it turns the frame's rays into the
+        world, where a track's parallax is the angle between its first ray and this one."""
         replaced, added = [], []
+        rays_world = _rays(frame.xy_norm) @ R_world_cam.T
+        ray_of = dict(zip(frame.ids.tolist(), rays_world))
         for track, xy in self._budget(frame):
             observations = self._tracks.setdefault(track, [])
             if len(observations) == self.settings.max_track_keyframes or (
@@ -461,9 +482,13 @@ class VioBackend:
                 # (no observation in both: none counts twice)
                 self._slots.pop(track, None)
                 observations.clear()
+            if not observations:
+                self._first_rays[track] = ray_of[track]
             observations.append((k, xy))
             if len(observations) < self.settings.min_observations:
                 continue
+            if track not in self._slots and float(ray_of[track] @ self._first_rays[track]) > self._cos_min_parallax:
+                continue  # rays nearly parallel: its triangulation would be noise, pulling the poses
             factor = self._factor(self._pixel_noise, self._K, self._T_imu_cam, self._smart_params)
             for key_index, point in observations:
                 factor.add(np.asarray(point, float), _keys(key_index)[0])

@@ -119,11 +119,11 @@ def test_the_slam3d_rigs_head_pose_from_a_simulated_session(tmp_path):
     assert any(line.startswith("started moving") for line in lines)
     # GTSAM's fixed-lag marginalisation may still fail an update the rebuilt solver cannot take (the back
     # end's docstring): then the solver restarts on the IMU's prediction, logged; once in these 30 s
-    assert sum("restarted" in x for x in lines) <= 1
     ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses], t_true, p_true)
     print(f"slam3d simulated, 30 s: {len(poses)} poses from {(poses[0].t_ns - t_true[0]) * 1e-9:.1f} s, "
-          f"RMS ATE {ate.rmse_m:.3f} m")
-    # keyframes at 15 Hz (every other frame of the 30 Hz camera) from the start at ~8.5 s on: 0.031 m
+          f"RMS ATE {ate.rmse_m:.3f} m, {sum('restarted' in x for x in lines)} solver restarts")
+    assert sum("restarted" in x for x in lines) <= 1
+    # keyframes at 15 Hz (every other frame of the 30 Hz camera) from the start at ~8.5 s on: 0.027 m
     assert len(poses) > 300 and ate.rmse_m < 0.06  # the paper's VINS-Mono: 8.4 +- 5.9 cm against OptiTrack
 
 
@@ -136,7 +136,7 @@ def test_the_head_pose_from_the_fisheye_images_themselves(tmp_path):
     assert any(line.startswith("started moving") for line in lines) and sum("restarted" in x for x in lines) <= 1
     ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses], t_true, p_true)
     print(f"slam3d images, 16 s: {len(poses)} poses, RMS ATE {ate.rmse_m:.3f} m")
-    assert len(poses) > 100 and ate.rmse_m < 0.12  # 0.066 m, about twice what the simulated tracks give
+    assert len(poses) > 100 and ate.rmse_m < 0.08  # 0.03-0.04 m, about what the simulated tracks give
 
 
 def test_a_log_without_the_cameras_imu_is_an_error(tmp_path, capsys):
