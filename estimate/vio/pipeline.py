@@ -57,7 +57,7 @@ class PipelineSettings:
     init_stride: int = 3
     init_rotation_sd_rad: float = 0.03  # the dynamic start's tilt is good to about a degree
     init_velocity_sd_m_s: float = 0.15  # and its velocity to the scale's ~20 %
-    board_views: int = 15  # a board start waits for this many views (0.5 s of a 30 Hz camera) ...
+    board_views: int = 40  # a board start waits for this many views (1.3 s of a 30 Hz camera) ...
     max_board_views: int = 60  # ... and uses at most the first this many
     board_rotation_sd_rad: float = 0.005  # a board start's tilt: good to a few tenths of a degree
     board_velocity_sd_m_s: float = 0.05

@@ -71,7 +71,7 @@ def test_ground_truth_files_hold_what_the_log_holds(tmp_path):
     session = generate_session("slam3d", seed=1, duration_s=3.0)
     written = export_ground_truth(session, tmp_path / "gt", seed=1)
     names = sorted(p.name for p in written)
-    assert names == ["fixation.tum", "ground_truth.json", "head.tum"]
+    assert names == ["board.tum", "fixation.tum", "ground_truth.json", "head.tum"]  # board: the anchor chessboard
     rows = np.loadtxt(tmp_path / "gt" / "head.tum")
     gt = [r for _, topic, r in session.records if topic == "/gt/head"]
     assert rows.shape == (len(gt), 8)

@@ -253,9 +253,10 @@ def test_slam_features_are_the_landmarks_projected_from_the_true_pose_at_exposur
 
 
 def test_rendered_slam_images_are_the_room_seen_from_the_true_pose(tmp_path):
+    """The frame at 0.2 s, while the anchor chessboard stands: the room and the board."""
     from drivers.sim.cameras import KannalaBrandtCamera
     from drivers.sim.catalog import generate_session
-    from drivers.sim.render import render_image, room_texture
+    from drivers.sim.render import Chessboard, render_with_board, room_texture
     from drivers.sim.room import default_room
     from drivers.sim.scenario import random_streams
     from drivers.sim.slam3d import Slam3dScenario, plan_segments
@@ -269,8 +270,10 @@ def test_rendered_slam_images_are_the_room_seen_from_the_true_pose(tmp_path):
     t_log, image = images[6]
     exposure_s = (t_log - EPOCH_NS) / 1e9 - scenario.camera_imu_time_offset_s
     T_world_cam = segment.trajectory.transforms_world_head(np.array([exposure_s]))[0] @ scenario.mounting.T_head_slam_cam
-    expected = render_image(default_room(), room_texture(default_room(), rngs["texture"]), KannalaBrandtCamera(),
-                            T_world_cam)
+    anchor = session.ground_truth["anchor_board"]
+    board = Chessboard(anchor["cols"], anchor["rows"], anchor["square_m"], anchor["margin_m"])
+    expected = render_with_board(default_room(), room_texture(default_room(), rngs["texture"]), KannalaBrandtCamera(),
+                                 T_world_cam, board, np.array(anchor["T_world_board"]))
     assert np.mean(image.pixels == expected) > 0.999
     assert image.pixels.std() > 20  # textured, not blank
 

@@ -150,3 +150,42 @@ def test_a_log_without_the_cameras_imu_is_an_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "without one IMU sample on /imu0/imu" in err and "vio.imu_topic=TOPIC" in err
     assert not (tmp_path / "vio.mcap").exists()  # a failed replay leaves no half-written output
+
+
+@pytest.mark.slow
+def test_the_head_pose_in_the_room_through_the_chessboard_at_the_start(tmp_path):
+    """The SLAM 3D gaze protocol: the board the SLAM camera and the Kinect both see for the session's first
+    1.5 s starts the VIO (its metric scale) and anchors it to the Kinect's frame; no trajectory alignment."""
+    import json
+
+    from acquire.frames import transform_from_pos_quat
+    from scipy.spatial.transform import Rotation
+
+    log, calibration, _ = simulated_session(tmp_path, "slam3d", 20.0)
+    with LogReader(log) as reader:
+        truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
+        head = [(msg.log_time_ns, transform_from_pos_quat(msg.record.translation_m, msg.record.quat_xyzw))
+                for msg in reader.messages(["/gt/head"])]
+    board = truth["anchor_board"]
+    out = tmp_path / "vio.mcap"
+    _, lines = replay_vio(log, calibration, out, f"vio.board={board['board']}", "vio.room_camera=kinect")
+    with LogReader(out) as reader:
+        room = [msg.record for msg in reader.messages(["/vio/room_pose"])]
+        (anchor,) = [msg.record for msg in reader.messages(["/vio/anchor"])]
+    assert any(line.startswith("started on the board") for line in lines)
+    assert any(line.startswith("the room camera 'kinect' sees the board") for line in lines)
+    assert (anchor.parent_frame_id, anchor.child_frame_id) == ("kinect", "vio_world")
+    assert {p.parent_frame_id for p in room} == {"kinect"} and (room[0].t_ns - head[0][0]) * 1e-9 < 2.0
+    mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
+    T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
+    T_kinect_world = np.linalg.inv(np.array(truth["T_world_kinect"]))
+    t_head = np.array([t for t, _ in head])
+    position_m, angle_deg = [], []
+    for pose in room:
+        T_true = T_kinect_world @ head[int(np.argmin(np.abs(t_head - pose.t_ns)))][1] @ T_head_imu
+        T_est = transform_from_pos_quat(pose.translation_m, pose.quat_xyzw)
+        position_m.append(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
+        angle_deg.append(np.degrees(Rotation.from_matrix(T_true[:3, :3].T @ T_est[:3, :3]).magnitude()))
+    print(f"slam3d in the room, 20 s: {np.mean(angle_deg):.2f} deg, {np.mean(position_m) * 100:.1f} cm mean")
+    # 0.6 deg and 6 cm here (the paper's VINS-Mono: 1.4 deg, 8.4 cm; the goal: 0.5 deg, 3 cm)
+    assert np.mean(angle_deg) < 1.0 and np.mean(position_m) < 0.09
