@@ -35,7 +35,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -43,7 +42,7 @@ sys.path.insert(0, str(ROOT))
 from acquire.frames import transform_from_pos_quat  # noqa: E402
 from acquire.log_reader import LogReader  # noqa: E402
 from calibrate.files import calibration_document, transform_entry, write_calibration  # noqa: E402
-from estimate.trajectory_error import absolute_trajectory_error  # noqa: E402
+from estimate.trajectory_error import absolute_trajectory_error, pose_errors  # noqa: E402
 from rigs.cli import main as gazerig  # noqa: E402
 
 
@@ -68,16 +67,9 @@ def room_errors(poses, truth: dict, head) -> tuple[np.ndarray, np.ndarray]:
     mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
     T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
     T_kinect_world = np.linalg.inv(np.array(truth["T_world_kinect"]))
-    t_true = np.array([t for t, _ in head])
-    position_m, angle_deg = [], []
-    for pose in poses:
-        k = int(np.clip(np.searchsorted(t_true, pose.t_ns), 1, len(t_true) - 1))
-        k -= abs(t_true[k - 1] - pose.t_ns) < abs(t_true[k] - pose.t_ns)
-        T_true = T_kinect_world @ head[k][1] @ T_head_imu
-        T_est = transform_from_pos_quat(pose.translation_m, pose.quat_xyzw)
-        position_m.append(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
-        angle_deg.append(np.degrees(Rotation.from_matrix(T_true[:3, :3].T @ T_est[:3, :3]).magnitude()))
-    return np.array(position_m), np.array(angle_deg)
+    T_true = [T_kinect_world @ T @ T_head_imu for _, T in head]
+    T_est = [transform_from_pos_quat(p.translation_m, p.quat_xyzw) for p in poses]
+    return pose_errors([p.t_ns for p in poses], T_est, [t for t, _ in head], T_true)
 
 
 def main() -> None:

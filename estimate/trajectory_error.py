@@ -22,7 +22,7 @@ from evo.core.geometry import GeometryException, umeyama_alignment
 
 from acquire.errors import EstimatorError
 
-__all__ = ["Alignment", "umeyama", "TrajectoryError", "absolute_trajectory_error"]
+__all__ = ["Alignment", "umeyama", "TrajectoryError", "absolute_trajectory_error", "pose_errors"]
 
 
 @dataclass(frozen=True)
@@ -81,3 +81,19 @@ def absolute_trajectory_error(t_est_ns, p_est, t_gt_ns, p_gt, *, with_scale: boo
     alignment = umeyama(p_est[keep], gt, with_scale=with_scale)
     errors = np.linalg.norm(alignment.apply(p_est[keep]) - gt, axis=1)
     return TrajectoryError(t_est[keep], errors, alignment)
+
+
+def pose_errors(t_est_ns, T_est, t_ref_ns, T_ref) -> tuple[np.ndarray, np.ndarray]:
+    """Per estimated pose (``T_est`` (N, 4, 4) at ``t_est_ns``), with no alignment: its position error (m) and
+    rotation angle error (deg) against the reference pose nearest in time (``T_ref`` (M, 4, 4) at
+    ``t_ref_ns``, increasing): how far an estimate anchored in the reference's frame is off."""
+    from scipy.spatial.transform import Rotation
+
+    t_est, t_ref = np.asarray(t_est_ns, np.int64), np.asarray(t_ref_ns, np.int64)
+    T_est, T_ref = np.asarray(T_est, float).reshape(-1, 4, 4), np.asarray(T_ref, float).reshape(-1, 4, 4)
+    after = np.clip(np.searchsorted(t_ref, t_est), 1, len(t_ref) - 1)
+    nearest = np.where(np.abs(t_ref[after - 1] - t_est) <= np.abs(t_ref[after] - t_est), after - 1, after)
+    T_true = T_ref[nearest]
+    position_m = np.linalg.norm(T_est[:, :3, 3] - T_true[:, :3, 3], axis=1)
+    R_error = np.einsum("nji,njk->nik", T_true[:, :3, :3], T_est[:, :3, :3])
+    return position_m, np.degrees(Rotation.from_matrix(R_error).magnitude())

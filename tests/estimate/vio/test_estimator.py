@@ -10,7 +10,7 @@ from acquire import messages as m
 from acquire.log_reader import LogReader
 from acquire.log_writer import LogWriter
 from calibrate.files import calibration_document, transform_entry, write_calibration
-from estimate.trajectory_error import absolute_trajectory_error
+from estimate.trajectory_error import absolute_trajectory_error, pose_errors
 from rigs.cli import main
 
 
@@ -159,7 +159,6 @@ def test_the_head_pose_in_the_room_through_the_chessboard_at_the_start(tmp_path)
     import json
 
     from acquire.frames import transform_from_pos_quat
-    from scipy.spatial.transform import Rotation
 
     log, calibration, _ = simulated_session(tmp_path, "slam3d", 20.0)
     with LogReader(log) as reader:
@@ -179,13 +178,9 @@ def test_the_head_pose_in_the_room_through_the_chessboard_at_the_start(tmp_path)
     mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
     T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
     T_kinect_world = np.linalg.inv(np.array(truth["T_world_kinect"]))
-    t_head = np.array([t for t, _ in head])
-    position_m, angle_deg = [], []
-    for pose in room:
-        T_true = T_kinect_world @ head[int(np.argmin(np.abs(t_head - pose.t_ns)))][1] @ T_head_imu
-        T_est = transform_from_pos_quat(pose.translation_m, pose.quat_xyzw)
-        position_m.append(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
-        angle_deg.append(np.degrees(Rotation.from_matrix(T_true[:3, :3].T @ T_est[:3, :3]).magnitude()))
+    position_m, angle_deg = pose_errors(
+        [p.t_ns for p in room], [transform_from_pos_quat(p.translation_m, p.quat_xyzw) for p in room],
+        [t for t, _ in head], [T_kinect_world @ T @ T_head_imu for _, T in head])
     print(f"slam3d in the room, 20 s: {np.mean(angle_deg):.2f} deg, {np.mean(position_m) * 100:.1f} cm mean")
     # 0.6 deg and 6 cm here (the paper's VINS-Mono: 1.4 deg, 8.4 cm; the goal: 0.5 deg, 3 cm)
     assert np.mean(angle_deg) < 1.0 and np.mean(position_m) < 0.09
