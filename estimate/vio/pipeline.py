@@ -5,7 +5,8 @@ How it starts, without ground truth:
 0. **board** -- when the camera saw a board of known size (``add_board_view``: its PnP poses, the
    SLAM 3D gaze protocol's chessboard at the session's start), from ``board_views`` of them
    (:func:`estimate.vio.initialization.initialize_from_board`: the scale is the board's, and the
-   world is tied to the board, :attr:`VioPipeline.T_world_board`, hence to the room);
+   world is tied to the board, :attr:`VioPipeline.T_world_board`, hence to the room); while the
+   board is in view the other starts wait for it;
 1. **still** -- when the IMU's first ``static_window_s`` rest (:func:`estimate.vio.imu.static_start`),
    the back end starts there at rest;
 2. **moving** -- otherwise (a head-mounted rig is never still: the head sways), each new frame
@@ -59,6 +60,7 @@ class PipelineSettings:
     init_velocity_sd_m_s: float = 0.15  # and its velocity to the scale's ~20 %
     board_views: int = 40  # a board start waits for this many views (1.3 s of a 30 Hz camera) ...
     max_board_views: int = 60  # ... and uses at most the first this many
+    board_wait_s: float = 0.5  # the other starts wait while the board was seen this recently
     board_rotation_sd_rad: float = 0.005  # a board start's tilt: good to a few tenths of a degree
     board_velocity_sd_m_s: float = 0.05
     keep_imu_s: float = 10.0  # IMU history kept for the start
@@ -130,6 +132,8 @@ class VioPipeline:
         self._frames.append(frame)
         if len(self._board_views) >= self.settings.board_views and self._start_on_board():
             return None
+        if self._board_in_view(frame.t_ns):
+            return None  # the board start is coming: the others would not tie the world to the board
         if not self._static_tried and self._imu and frame.t_ns - self._imu[0][0] >= self.settings.static_window_s * 1e9:
             self._static_tried = True
             if self._start_still():
@@ -216,6 +220,11 @@ class VioPipeline:
                                       f"{np.round(init.gyro_bias_rad_s, 4).tolist()} rad/s")
         self._catch_up(t0_ns)
         return True
+
+    def _board_in_view(self, t_ns: int) -> bool:
+        """Board views are still arriving (the last under ``board_wait_s`` ago) for a board start to come."""
+        return (self.wants_board_views and bool(self._board_views)
+                and (t_ns - self._board_views[-1][0]) * 1e-9 < self.settings.board_wait_s)
 
     def _failed_start(self, exc: EstimatorError) -> None:
         """A start that failed for a wrong calibration, again and again, is an error, not a wait for motion."""
