@@ -14,8 +14,7 @@ It reads, from one camera + IMU device (the SLAM rig's ``slam``: ``/slam/imu``, 
 
 ``factors`` chooses the visual factors' space: ``normalised`` (undistorted normalised coordinates,
 the default) or ``fisheye_pixels`` (a fisheye camera's own pixels through GTSAM's ``Cal3Fisheye``).
-On the simulated slam3d session (30 s) both give 0.03 m RMS ATE (the fisheye's 166 deg field
-stays inside the 75 deg the normalised coordinates take well); the first is the default.
+On the simulated slam3d session (30 s) both give 0.03 m RMS ATE; the first is the default.
 ``imu`` names the IMU's noise (:data:`estimate.vio.imu.IMU_PRESETS`: ``adis16448``, ``zr300``,
 ``zr300-vins-mono``).
 ``imu_camera`` names that calibration (``gazerig calibrate imu-camera``: its ``T_<imu>_<cam>``
@@ -34,9 +33,10 @@ estimate to the room (:mod:`estimate.vio.anchor`).
 Outputs, on the IMU's time line: ``/vio/pose`` (a ``FrameTransform`` ``T_vio_world_<imu>`` per
 keyframe, gravity along the world's ``-z``), the same on ``/tf``, ``/vio/state`` (a ``NavState``
 per keyframe: the pose with the velocity, the IMU's biases and the solver's marginal
-covariances), ``/vio/imu_pose`` at every IMU sample after a keyframe (its state carried on by the IMU, so a 50 Hz gaze sample finds a head pose
-at its own time), and ``/vio/log`` lines saying how and when the estimate started, and every
-solver restart. Anchored to the room: ``/vio/anchor`` (``T_<room>_vio_world``, once, also on
+covariances), ``/vio/imu_pose`` at every IMU sample after a keyframe (its state carried on by
+the IMU, so a 50 Hz gaze sample finds a head pose at its own time), and ``/vio/log`` lines
+saying how and when the estimate started, every solver restart, and at the end the time per
+keyframe (front end, back end). Anchored to the room: ``/vio/anchor`` (``T_<room>_vio_world``, once, also on
 ``/tf``) and ``/vio/room_pose`` (``T_<room>_<imu>`` per keyframe).
 """
 
@@ -145,8 +145,8 @@ class FrameTiming:
 
     def summary(self) -> str:
         per_key_ms = 1e3 / max(self.keyframes, 1)
-        return (f"timing: {self.frames} frames, {self.keyframes} keyframes; per keyframe {self.front_end_s * per_key_ms:.1f} "
-                f"ms front end, {self.back_end_s * per_key_ms:.1f} ms back end")
+        return (f"timing: {self.frames} frames, {self.keyframes} keyframes; per keyframe "
+                f"{self.front_end_s * per_key_ms:.1f} ms front end, {self.back_end_s * per_key_ms:.1f} ms back end")
 
 
 def _frame_transform(t_ns: int, parent: str, child: str, T_parent_child: np.ndarray) -> FrameTransform:
