@@ -32,7 +32,8 @@ Record = tuple[int, str, Any]  # (log time ns, topic, record)
 
 @dataclass(frozen=True)
 class StreamInfo:
-    """One stream a scenario's device produces: ``/<device>/<stream>``, at ``rate_hz`` (None: once)."""
+    """One stream a scenario's device produces: ``/<device>/<stream>``, at ``rate_hz`` (None: no steady rate: once,
+    or only for a while, as the slam3d anchor board's images)."""
 
     stream: str
     record_type: type
