@@ -35,7 +35,6 @@ recording lacks (parallax, tracks, excitation); the caller tries again on a late
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,8 +103,8 @@ def initialize(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_i
     _check_rotations(pieces, R_c0_b, bias, noise, settings)
     deltas = [_preintegrate(piece, bias, noise) for piece in pieces]
     v, g, s, g_norm0 = _align(T_c0_c[:, :3, 3], R_c0_b, t_bc, deltas, noise.gravity_m_s2, settings)
-    init = _in_world([f.t_ns for f in frames], R_c0_b, s * T_c0_c[:, :3, 3] - R_c0_b @ t_bc, v, g, bias, s, g_norm0)
-    return dataclasses.replace(init, T_world_board=None)  # c0 is a camera, not a board
+    return _in_world([f.t_ns for f in frames], R_c0_b, s * T_c0_c[:, :3, 3] - R_c0_b @ t_bc, v, g, bias, s, g_norm0,
+                     c0_is_board=False)
 
 
 def initialize_from_board(t_ns, T_board_cam: np.ndarray, t_imu_ns, gyro_rad_s, accel_m_s2, T_imu_cam: np.ndarray,
@@ -134,19 +133,22 @@ def initialize_from_board(t_ns, T_board_cam: np.ndarray, t_imu_ns, gyro_rad_s, a
     deltas = [_preintegrate(piece, bias, noise) for piece in pieces]
     p_c = T_board_cam[:, :3, 3]
     v, g, _, g_norm0 = _align(p_c, R_c0_b, t_bc, deltas, noise.gravity_m_s2, settings, scale=1.0)
-    return _in_world(t_ns, R_c0_b, p_c - R_c0_b @ t_bc, v, g, bias, 1.0, g_norm0)
+    return _in_world(t_ns, R_c0_b, p_c - R_c0_b @ t_bc, v, g, bias, 1.0, g_norm0, c0_is_board=True)
 
 
-def _in_world(t_ns, R_c0_b, p_b, v, g, bias, scale: float, g_norm0: float) -> Initialization:
-    """The window in the world frame: ``c0`` rotated so gravity points along ``-z``, the first IMU at the origin."""
+def _in_world(t_ns, R_c0_b, p_b, v, g, bias, scale: float, g_norm0: float, *, c0_is_board: bool) -> Initialization:
+    """The window in the world frame: ``c0`` rotated so gravity points along ``-z``, the first IMU at the origin
+    (and, when ``c0`` is a board's frame, the board's pose in that world)."""
     R_w_c0, _ = Rotation.align_vectors([[0.0, 0.0, -1.0]], [g / np.linalg.norm(g)])
     R_w = R_w_c0.as_matrix()
     T = np.tile(np.eye(4), (len(t_ns), 1, 1))
     T[:, :3, :3] = R_w @ R_c0_b
     T[:, :3, 3] = (p_b - p_b[0]) @ R_w.T
-    T_world_c0 = np.eye(4)
-    T_world_c0[:3, :3], T_world_c0[:3, 3] = R_w, -R_w @ p_b[0]
-    return Initialization(np.asarray(t_ns, np.int64), T, v @ R_w.T, bias, scale, g_norm0, T_world_c0)
+    T_world_board = None
+    if c0_is_board:
+        T_world_board = np.eye(4)
+        T_world_board[:3, :3], T_world_board[:3, 3] = R_w, -R_w @ p_b[0]
+    return Initialization(np.asarray(t_ns, np.int64), T, v @ R_w.T, bias, scale, g_norm0, T_world_board)
 
 
 # --- 1. visual structure from motion ----------------------------------------------------------

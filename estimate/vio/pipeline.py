@@ -90,6 +90,7 @@ class VioPipeline:
         self.T_world_board: np.ndarray | None = None  # a board start's board in the world frame
         self._board_views: list[tuple[int, np.ndarray]] = []  # (t_ns, T_cam_board) before the start
         self._board_given_up = False  # a board start failed on every view it could take
+        self._board_views_tried = 0  # views the last failed board start had: it tries again only with more
         self._mismatches = 0  # starts in a row that found the camera and the IMU disagreeing
         self._imu: deque = deque()
         self._frames: deque = deque(maxlen=settings.init_keyframes * settings.init_stride)
@@ -130,7 +131,8 @@ class VioPipeline:
             self._keyframe = frame
             return state
         self._frames.append(frame)
-        if len(self._board_views) >= self.settings.board_views and self._start_on_board():
+        if len(self._board_views) >= max(self.settings.board_views, self._board_views_tried + 1) \
+                and self._start_on_board():
             return None
         if self._board_in_view(frame.t_ns):
             return None  # the board start is coming: the others would not tie the world to the board
@@ -203,6 +205,7 @@ class VioPipeline:
             init = initialize_from_board(t_views, T_board_cam, t, gyro, accel, self.T_imu_cam, noise=self.noise,
                                          settings=self.init_settings)
         except EstimatorError as exc:
+            self._board_views_tried = len(t_views)
             self._failed_start(exc)
             self._event(int(t_views[-1]), f"no board start: {exc}")
             if len(t_views) >= s.max_board_views:  # every view it will get: the other starts then
