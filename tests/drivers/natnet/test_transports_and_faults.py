@@ -245,7 +245,9 @@ def test_a_unicast_client_reconnects_after_the_server_restarts():
             after = _poses(_read_poses(device, 60))
     assert before and device.stats.reconnects == 1
     assert len(after) >= 60  # streaming again
-    assert emu.stats.connects == 2
+    # the first CONNECT and the reconnect's (one more when a busy machine answers a CONNECT after the
+    # client's retry time: make test saw 3 once, with reconnects still 1)
+    assert emu.stats.connects >= 2
     _assert_poses_are_the_worlds(after)
 
 
