@@ -85,15 +85,21 @@ def absolute_trajectory_error(t_est_ns, p_est, t_gt_ns, p_gt, *, with_scale: boo
 
 def pose_errors(t_est_ns, T_est, t_ref_ns, T_ref) -> tuple[np.ndarray, np.ndarray]:
     """Per estimated pose (``T_est`` (N, 4, 4) at ``t_est_ns``), with no alignment: its position error (m) and
-    rotation angle error (deg) against the reference pose nearest in time (``T_ref`` (M, 4, 4) at
-    ``t_ref_ns``, increasing): how far an estimate anchored in the reference's frame is off."""
-    from scipy.spatial.transform import Rotation
+    rotation angle error (deg) against the reference (``T_ref`` (M, 4, 4) at ``t_ref_ns``, increasing)
+    interpolated to its time, slerp and linear (held at the reference's ends): how far an estimate
+    anchored in the reference's frame is off. (The nearest reference pose instead would add up to half
+    its period of motion: 0.1 deg at a head's 25 deg/s and a 100 Hz reference.)"""
+    from scipy.spatial.transform import Rotation, Slerp
 
     t_est, t_ref = np.asarray(t_est_ns, np.int64), np.asarray(t_ref_ns, np.int64)
     T_est, T_ref = np.asarray(T_est, float).reshape(-1, 4, 4), np.asarray(T_ref, float).reshape(-1, 4, 4)
-    after = np.clip(np.searchsorted(t_ref, t_est), 1, len(t_ref) - 1)
-    nearest = np.where(np.abs(t_ref[after - 1] - t_est) <= np.abs(t_ref[after] - t_est), after - 1, after)
-    T_true = T_ref[nearest]
-    position_m = np.linalg.norm(T_est[:, :3, 3] - T_true[:, :3, 3], axis=1)
-    R_error = np.einsum("nji,njk->nik", T_true[:, :3, :3], T_est[:, :3, :3])
-    return position_m, np.degrees(Rotation.from_matrix(R_error).magnitude())
+    # seconds from the reference's start: float64 keeps nanoseconds over days
+    s_ref, s_est = (t_ref - t_ref[0]) * 1e-9, np.clip(t_est - t_ref[0], 0, t_ref[-1] - t_ref[0]) * 1e-9
+    if len(t_ref) == 1:
+        R_true, p_true = Rotation.from_matrix(np.repeat(T_ref[:, :3, :3], len(t_est), axis=0)), T_ref[[0] * len(t_est), :3, 3]
+    else:
+        R_true = Slerp(s_ref, Rotation.from_matrix(T_ref[:, :3, :3]))(s_est)
+        p_true = np.stack([np.interp(s_est, s_ref, T_ref[:, :3, 3][:, i]) for i in range(3)], axis=1)
+    position_m = np.linalg.norm(T_est[:, :3, 3] - p_true, axis=1)
+    R_error = R_true.inv() * Rotation.from_matrix(T_est[:, :3, :3])
+    return position_m, np.degrees(R_error.magnitude())

@@ -11,8 +11,14 @@ camera) then holds for every later pose through
 
 A view is a detection (:func:`calibrate.boards.detect_board`) and a PnP pose
 (:func:`calibrate.board_poses.board_pose_pnp`) through the camera's own ``CameraCalibration``
-(``plumb_bob`` or ``kannala_brandt``); views whose corners reproject worse than
-``max_rms_px`` are refused.
+(``plumb_bob`` or ``kannala_brandt``), with the pose's Gauss-Newton covariance from its corners
+(:func:`calibrate.pose_uncertainty.board_pose_covariance`); views whose corners reproject worse
+than ``max_rms_px`` are refused.
+
+``T_world_board`` is not fixed at the start: the back end keeps the board as a variable, tied to
+the keyframes that saw it (:meth:`estimate.vio.backend.VioBackend.add_board`), so the anchor
+follows as the smoother learns the IMU's biases (the start's gravity, from a second of views,
+leaves the board's pose in the world tens of millimetres and a few tenths of a degree off).
 """
 
 from __future__ import annotations
@@ -31,12 +37,16 @@ __all__ = ["BoardView", "BoardViewer", "room_from_world"]
 class BoardView:
     T_cam_board: np.ndarray  # (4, 4)
     rms_px: float  # the corners' reprojection RMS
+    # (6, 6) over the pose error (rotation vector, translation offset) in the camera frame
+    # (calibrate.pose_uncertainty's convention), from the corners' residuals
+    covariance: np.ndarray
 
 
 class BoardViewer:
     """Finds the board ``board`` (text such as ``chessboard:9x6:0.12``) in one camera's images."""
 
-    def __init__(self, board: str, calibration: CameraCalibration, *, max_rms_px: float = 1.0) -> None:
+    def __init__(self, board: str, calibration: CameraCalibration, *, max_rms_px: float = 1.0,
+                 min_corner_sd_px: float = 0.1) -> None:
         from calibrate.board_poses import MODELS, CameraIntrinsics
         from calibrate.boards import parse_board
 
@@ -48,17 +58,27 @@ class BoardViewer:
                                            np.asarray(calibration.D, float).reshape(-1), calibration.distortion_model,
                                            (int(calibration.width), int(calibration.height)))
         self.max_rms_px = max_rms_px
+        # a pose's covariance takes its corners' noise as at least this: a detector's sub-pixel corners
+        # are rarely better than a tenth of a pixel, however well a few views happen to fit
+        self.min_corner_sd_px = min_corner_sd_px
 
     def view(self, image: np.ndarray) -> BoardView | None:
         """The board's pose in this image, or None when it is not there (or fits too badly)."""
         from calibrate.board_poses import board_pose_pnp
         from calibrate.boards import detect_board
+        from calibrate.pose_uncertainty import board_pose_covariance
 
         detection, _ = detect_board(image, self.board)
         if detection is None or len(detection.ids) < self.board.n_corners:
             return None
         T_cam_board, rms_px = board_pose_pnp(detection, self.intrinsics)
-        return BoardView(T_cam_board, rms_px) if rms_px <= self.max_rms_px else None
+        if rms_px > self.max_rms_px:
+            return None
+        K, D, model = self.intrinsics.K, self.intrinsics.D, self.intrinsics.model
+        covariance, corner_sd_px = board_pose_covariance(T_cam_board, detection.object_points,
+                                                         detection.image_points, K, D, model)
+        covariance *= max(1.0, (self.min_corner_sd_px / max(corner_sd_px, 1e-9)) ** 2)
+        return BoardView(T_cam_board, rms_px, covariance)
 
 
 def room_from_world(T_room_board: np.ndarray, T_world_board: np.ndarray) -> np.ndarray:

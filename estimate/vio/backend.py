@@ -11,6 +11,12 @@ the world ``v_k`` and the IMU biases ``b_k``. Factors:
 - a zero-velocity prior on a keyframe when the rig was still since the last: the features did not
   move (median displacement under ``still_disparity_px``) and the IMU interval's mean rate and
   specific force are those of rest (the IMU alone cannot tell rest from a steady hover or walk);
+- while the anchoring board is in view (a board start: :meth:`VioBackend.add_board`), one
+  ``BetweenFactorPose3`` per keyframe with a view, from the keyframe's pose to the board's pose in
+  the world ``B = T_world_board``, measured ``T_imu_board = T_imu_cam @ T_cam_board`` with the
+  view's PnP covariance. ``B`` is a variable the window never marginalises (its timestamp is
+  renewed with every keyframe), so the smoother keeps refining where the board is as it learns the
+  biases, and the board's views pin the start's poses to the millimetre;
 - per feature track one smart projection factor on the keyframes that saw it, with
   ``body_P_sensor = T_imu_cam``: for a fisheye camera (``fisheye=(K, D)``, Kannala-Brandt) a
   ``SmartProjectionPoseFactorCal3Fisheye`` fed the pixels themselves with isotropic noise
@@ -75,11 +81,17 @@ class BackendSettings:
     still_gyro_rad_s: float = 0.02  # the interval's mean bias-corrected rate
     still_accel_m_s2: float = 0.15  # the interval's mean specific force's norm from gravity
     relinearize_threshold: float = 0.05
-    window_s: float | None = 4.0  # the fixed-lag smoother's window; None keeps every keyframe (plain ISAM2)
+    # the fixed-lag smoother's window; None keeps every keyframe (plain ISAM2). Longer windows drift less
+    # and cost more (a track's factor spans up to half of it): on the simulated 2-minute slam3d session
+    # 4 s drifts to 0.38 deg / 3.4 cm mean in the room at 28 ms a keyframe, 5 s 0.17 deg / 2.2 cm at
+    # 38 ms, 6 s 0.10 deg / 1.4 cm at 67 ms (under real time at 15 keyframes a second); EuRoC's 30 s
+    # do not notice
+    window_s: float | None = 5.0
     extra_iterations: int = 1  # solver updates without new factors after each keyframe's
     # the marginal covariances cost about half a solver update (the smart factors make the Bayes
     # tree's root clique dense), so a keyframe carries them at most this often; 0: every keyframe
     covariance_interval_s: float = 1.0
+    board_match_ns: int = 2_000_000  # a view belongs to the keyframe within this of its time
 
 
 @dataclass(frozen=True)
@@ -119,6 +131,21 @@ def _keys(k: int) -> tuple[int, int, int]:
     import gtsam
 
     return gtsam.symbol("x", k), gtsam.symbol("v", k), gtsam.symbol("b", k)
+
+
+def _board_key() -> int:
+    import gtsam
+
+    return gtsam.symbol("B", 0)
+
+
+def _right_covariance(R_cam_board: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+    """A board pose's covariance moved from calibrate.pose_uncertainty's errors (rotation vector and
+    offset in the camera frame: ``(exp(phi) R, t + rho)``) to GTSAM's Pose3 tangent (``T Exp(omega, v)``,
+    both in the board frame): to first order ``omega = R^T phi`` and ``v = R^T rho``."""
+    A = np.zeros((6, 6))
+    A[:3, :3] = A[3:, 3:] = np.asarray(R_cam_board, float).T
+    return A @ np.asarray(covariance, float) @ A.T
 
 
 class VioBackend:
@@ -171,6 +198,9 @@ class VioBackend:
         self._slots: dict[int, int] = {}  # track id -> its smart factor's index in the solver
         self._state = None  # (NavState, bias) of the last keyframe
         self._t_covariance = -(1 << 62)  # the last keyframe given its covariances
+        self._board_views: dict[int, tuple] = {}  # t_ns -> (T_imu_board Pose3, noise) of views to come
+        self._board_in_solver = False  # the board's pose B is a variable of the solver
+        self.T_world_board: np.ndarray | None = None  # the board's latest estimate (kept after a restart)
 
     # --- the start -------------------------------------------------------------------------
 
@@ -216,6 +246,42 @@ class VioBackend:
         self._state = (gtsam.NavState(pose, velocity), bias)
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._interval = []
+
+    def add_board(self, T_world_board: np.ndarray, views) -> None:
+        """The anchoring board as a variable (module docstring), at ``T_world_board`` (the board start's),
+        with its ``views``: ``(t_ns, T_cam_board, covariance)`` on the camera's frames (covariance 6x6 as
+        :class:`estimate.vio.anchor.BoardView`'s, or None for a tenth of a degree and a millimetre). A view
+        goes in with the keyframe at its time, now for those already in the solver."""
+        gtsam = self._gtsam
+        if self._state is None:
+            raise EstimatorError("the VIO back end has not started: add the board after start()")
+        self._board_views = {}
+        for t_ns, T_cam_board, covariance in views:
+            T_cam_board = np.asarray(T_cam_board, float)
+            if covariance is None:
+                covariance = np.diag(np.r_[np.full(3, np.radians(0.1) ** 2), np.full(3, 1e-3 ** 2)])
+            noise = gtsam.noiseModel.Gaussian.Covariance(_right_covariance(T_cam_board[:3, :3], covariance))
+            self._board_views[int(t_ns)] = (self._T_imu_cam.compose(gtsam.Pose3(T_cam_board)), noise)
+        B = _board_key()
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        values.insert(B, gtsam.Pose3(np.asarray(T_world_board, float)))
+        for k, t_key in enumerate(self._key_times):
+            self._add_board_view(graph, k, t_key)
+        if graph.size() == 0:
+            raise EstimatorError("a board's views must include the back end's first keyframe (its start)")
+        self._solve(graph, values, [], {B: self._t_key})
+        self._board_in_solver = True
+        self.T_world_board = self._isam.calculateEstimate().atPose3(B).matrix()
+
+    def _add_board_view(self, graph, k: int, t_ns: int) -> None:
+        """Keyframe ``k``'s board view (the one within ``board_match_ns`` of ``t_ns``), if it had one."""
+        if not self._board_views:
+            return
+        times = np.fromiter(self._board_views, np.int64)
+        nearest = int(times[np.argmin(np.abs(times - t_ns))])
+        if abs(nearest - t_ns) <= self.settings.board_match_ns:
+            T_imu_board, noise = self._board_views.pop(nearest)
+            graph.add(self._gtsam.BetweenFactorPose3(_keys(k)[0], _board_key(), T_imu_board, noise))
 
     # --- IMU -------------------------------------------------------------------------------
 
@@ -305,6 +371,9 @@ class VioBackend:
         R_world_cam = predicted.pose().rotation().matrix() @ self._T_imu_cam.rotation().matrix()
         replaced, added = self._feature_factors(frame, k, graph, R_world_cam)
         times = {x1: frame.t_ns, v1: frame.t_ns, b1: frame.t_ns}
+        if self._board_in_solver:
+            self._add_board_view(graph, k, frame.t_ns)
+            times[_board_key()] = frame.t_ns  # renewed: the window never marginalises the board
         try:
             new_slots = self._solve(graph, values, replaced, times)
         except RuntimeError as exc:  # GTSAM's IndeterminantLinearSystemException, among others
@@ -324,6 +393,8 @@ class VioBackend:
             x = _keys(key_index)[0]
             if estimate.exists(x):
                 self._poses[key_index] = estimate.atPose3(x).matrix()
+        if self._board_in_solver:
+            self.T_world_board = estimate.atPose3(_board_key()).matrix()
         self._state = (gtsam.NavState(pose, velocity), bias)
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._k, self._t_key, self._interval = k, frame.t_ns, []
@@ -433,6 +504,7 @@ class VioBackend:
         """
         self.failures.append((int(frame.t_ns), why))
         self._isam = self._new_solver()
+        self._board_in_solver, self._board_views = False, {}  # the board stays where it was last estimated
         self._tracks.clear()
         self._first_rays.clear()
         self._slots.clear()

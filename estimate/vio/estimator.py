@@ -36,8 +36,8 @@ per keyframe: the pose with the velocity, the IMU's biases and the solver's marg
 covariances), ``/vio/imu_pose`` at every IMU sample after a keyframe (its state carried on by
 the IMU, so a 50 Hz gaze sample finds a head pose at its own time), and ``/vio/log`` lines
 saying how and when the estimate started, every solver restart, and at the end the time per
-keyframe (front end, back end). Anchored to the room: ``/vio/anchor`` (``T_<room>_vio_world``, once, also on
-``/tf``) and ``/vio/room_pose`` (``T_<room>_<imu>`` per keyframe).
+keyframe (front end, back end). Anchored to the room: ``/vio/anchor`` (``T_<room>_vio_world``, also on
+``/tf``, again whenever the smoother moved it) and ``/vio/room_pose`` (``T_<room>_<imu>`` per keyframe).
 """
 
 from __future__ import annotations
@@ -149,6 +149,15 @@ class FrameTiming:
                 f"{self.front_end_s * per_key_ms:.1f} ms front end, {self.back_end_s * per_key_ms:.1f} ms back end")
 
 
+ANCHOR_STEP = (1e-3, np.radians(0.01))  # (m, rad): a new /vio/anchor once the anchor moved this much
+
+
+def _moved(T_a: np.ndarray, T_b: np.ndarray, step_m: float, step_rad: float) -> bool:
+    """The two transforms differ by ``step_m`` in translation or ``step_rad`` in rotation."""
+    angle = Rotation.from_matrix(T_a[:3, :3].T @ T_b[:3, :3]).magnitude()
+    return bool(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]) >= step_m or angle >= step_rad)
+
+
 def _frame_transform(t_ns: int, parent: str, child: str, T_parent_child: np.ndarray) -> FrameTransform:
     q = Rotation.from_matrix(T_parent_child[:3, :3]).as_quat(canonical=True)
     return FrameTransform(t_ns, parent, child, tuple(T_parent_child[:3, 3]), tuple(q))
@@ -250,7 +259,7 @@ class VioEstimator(Estimator):
                 and self._board_viewer is not None:
             view = self._board_viewer.view(record.pixels)
             if view is not None:
-                self._pipeline.add_board_view(t_ns, view.T_cam_board)
+                self._pipeline.add_board_view(t_ns, view.T_cam_board, view.covariance)
         if self.source == "features" and msg.topic == self.features_topic and isinstance(record, Keypoints):
             frame = FeatureFrame(t_ns, np.asarray(record.ids, np.int64),
                                  normalised_coordinates(record.uv_px, self._calibration),
@@ -309,8 +318,10 @@ class VioEstimator(Estimator):
                                      name="vio"))]
 
     def _room_outputs(self, state) -> list[Output]:
-        """``/vio/room_pose`` (``T_<room>_<imu>``) once the VIO started on the board the room camera saw; with the
-        first, the anchor ``T_<room>_vio_world`` on ``/vio/anchor`` and ``/tf``."""
+        """``/vio/room_pose`` (``T_<room>_<imu>``) once the VIO started on the board the room camera saw, through
+        the back end's latest estimate of the board; the anchor ``T_<room>_vio_world`` on ``/vio/anchor``
+        and ``/tf`` with the first, and again whenever it moved by ``ANCHOR_STEP``'s millimetre or
+        hundredth of a degree (the smoother refines the board as it learns the IMU's biases)."""
         from estimate.vio.anchor import room_from_world
 
         T_world_board = self._pipeline.T_world_board
@@ -318,13 +329,14 @@ class VioEstimator(Estimator):
             self._T_room_world = None  # (a restart after lost tracking leaves the board's world)
             return []
         room = self._room_viewer.intrinsics.name
+        T_room_world = room_from_world(self._T_room_board, T_world_board)
         out = []
-        if self._T_room_world is None:
-            self._T_room_world = room_from_world(self._T_room_board, T_world_board)
-            anchor = _frame_transform(state.t_ns, room, WORLD_FRAME, self._T_room_world)
+        if self._T_room_world is None or _moved(self._T_room_world, T_room_world, *ANCHOR_STEP):
+            self._T_room_world = T_room_world
+            anchor = _frame_transform(state.t_ns, room, WORLD_FRAME, T_room_world)
             out += [("/vio/anchor", anchor), ("/tf", anchor)]
         return out + [("/vio/room_pose", _frame_transform(state.t_ns, room, self.imu_frame,
-                                                          self._T_room_world @ state.T_world_imu))]
+                                                          T_room_world @ state.T_world_imu))]
 
     def _nav_state(self, state, pose: FrameTransform) -> NavState:
         def flat(covariance):

@@ -5,8 +5,9 @@ How it starts, without ground truth:
 0. **board** -- when the camera saw a board of known size (``add_board_view``: its PnP poses, the
    SLAM 3D gaze protocol's chessboard at the session's start), from ``board_views`` of them
    (:func:`estimate.vio.initialization.initialize_from_board`: the scale is the board's, and the
-   world is tied to the board, :attr:`VioPipeline.T_world_board`, hence to the room); while the
-   board is in view the other starts wait for it;
+   world is tied to the board, :attr:`VioPipeline.T_world_board`, hence to the room, and the back
+   end keeps the board as a variable tied to the keyframes that saw it); while the board is in
+   view the other starts wait for it;
 1. **still** -- when the IMU's first ``static_window_s`` rest (:func:`estimate.vio.imu.static_start`),
    the back end starts there at rest;
 2. **moving** -- otherwise (a head-mounted rig is never still: the head sways), each new frame
@@ -87,8 +88,7 @@ class VioPipeline:
         self.restarts = 0  # times tracking was lost and the estimate started again
         self.events: list[tuple[int, str]] = []  # (t_ns, what happened) about the start
         self.start_kind = ""  # board | still | moving, once started
-        self.T_world_board: np.ndarray | None = None  # a board start's board in the world frame
-        self._board_views: list[tuple[int, np.ndarray]] = []  # (t_ns, T_cam_board) before the start
+        self._board_views: list[tuple] = []  # (t_ns, T_cam_board, covariance or None) before the start
         self._board_given_up = False  # a board start failed on every view it could take
         self._board_views_tried = 0  # views the last failed board start had: it tries again only with more
         self._mismatches = 0  # starts in a row that found the camera and the IMU disagreeing
@@ -102,6 +102,12 @@ class VioPipeline:
     def started(self) -> bool:
         return self.backend.started
 
+    @property
+    def T_world_board(self) -> np.ndarray | None:
+        """A board start's board in the world frame, as the back end now estimates it (None for the other
+        starts: their world is not tied to the board)."""
+        return self.backend.T_world_board if self.start_kind == "board" else None
+
     def add_imu(self, t_ns: int, gyro_rad_s, accel_m_s2) -> None:
         sample = (int(t_ns), np.asarray(gyro_rad_s, float), np.asarray(accel_m_s2, float))
         if self.started:
@@ -111,11 +117,12 @@ class VioPipeline:
         while self._imu and sample[0] - self._imu[0][0] > self.settings.keep_imu_s * 1e9:
             self._imu.popleft()
 
-    def add_board_view(self, t_ns: int, T_cam_board: np.ndarray) -> None:
-        """A view of the anchoring board (its PnP pose in the camera) at ``t_ns`` on the IMU's time line;
-        views after the start are not needed."""
+    def add_board_view(self, t_ns: int, T_cam_board: np.ndarray, covariance: np.ndarray | None = None) -> None:
+        """A view of the anchoring board (its PnP pose in the camera, and that pose's covariance as
+        :class:`estimate.vio.anchor.BoardView`'s) at ``t_ns`` on the IMU's time line; views after the
+        start are not needed."""
         if self.wants_board_views:
-            self._board_views.append((int(t_ns), np.asarray(T_cam_board, float)))
+            self._board_views.append((int(t_ns), np.asarray(T_cam_board, float), covariance))
 
     @property
     def wants_board_views(self) -> bool:
@@ -158,7 +165,7 @@ class VioPipeline:
         self._keyframe = self._lost_since = None
         self._frames.clear()
         self._static_tried = False
-        self.start_kind, self.T_world_board = "", None  # the new world is not tied to the board
+        self.start_kind = ""  # the new world is not tied to the board
         return True
 
     def _is_keyframe(self, frame: FeatureFrame) -> bool:
@@ -198,8 +205,8 @@ class VioPipeline:
 
     def _start_on_board(self) -> bool:
         s = self.settings
-        t_views = np.array([t for t, _ in self._board_views], np.int64)
-        T_board_cam = np.linalg.inv(np.stack([T for _, T in self._board_views]))
+        t_views = np.array([t for t, _, _ in self._board_views], np.int64)
+        T_board_cam = np.linalg.inv(np.stack([T for _, T, _ in self._board_views]))
         t, gyro, accel = self._imu_arrays()
         try:
             init = initialize_from_board(t_views, T_board_cam, t, gyro, accel, self.T_imu_cam, noise=self.noise,
@@ -215,8 +222,9 @@ class VioPipeline:
         t0_ns = int(t_views[0])
         self.backend.start(t0_ns, R, init.gyro_bias_rad_s, position_m=p, velocity_m_s=v,
                            rotation_sd_rad=s.board_rotation_sd_rad, velocity_sd_m_s=s.board_velocity_sd_m_s)
+        self.backend.add_board(init.T_world_board, self._board_views)
         self._hand_over(t0_ns)
-        self.start_kind, self.T_world_board = "board", init.T_world_board
+        self.start_kind = "board"
         self._keyframe = None
         self._event(int(t_views[-1]), f"started on the board: {len(t_views)} views over "
                                       f"{(t_views[-1] - t_views[0]) * 1e-9:.2f} s, gyro bias "

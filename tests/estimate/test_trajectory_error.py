@@ -39,18 +39,19 @@ def test_too_few_common_times_raise():
         absolute_trajectory_error(t + 100, np.zeros((3, 3)), t, np.zeros((3, 3)))
 
 
-def test_pose_errors_compare_each_pose_with_the_nearest_reference_without_alignment():
+def test_pose_errors_compare_each_pose_with_the_reference_at_its_time_without_alignment():
     from scipy.spatial.transform import Rotation
 
     from estimate.trajectory_error import pose_errors
 
     t_ref = np.arange(0, 1_000_000_000, 10_000_000)
     T_ref = np.tile(np.eye(4), (len(t_ref), 1, 1))
-    T_ref[:, 0, 3] = t_ref * 1e-9  # 1 m/s along x
-    t_est = np.array([104_000_000, 506_000_000])  # nearest: 0.10 s and 0.51 s
-    T_est = np.tile(np.eye(4), (2, 1, 1))
-    T_est[:, :3, 3] = [[0.10, 0.02, 0.0], [0.51, 0.0, 0.0]]
-    T_est[1, :3, :3] = Rotation.from_euler("z", 2.0, degrees=True).as_matrix()
+    T_ref[:, 0, 3] = t_ref * 1e-9  # 1 m/s along x ...
+    T_ref[:, :3, :3] = Rotation.from_euler("z", t_ref[:, None] * 1e-9 * 10.0, degrees=True).as_matrix()  # ... turning 10 deg/s
+    t_est = np.array([104_000_000, 506_000_000, 2_000_000_000])  # between reference poses; the last after them
+    T_est = np.tile(np.eye(4), (3, 1, 1))
+    T_est[:, :3, 3] = [[0.104, 0.02, 0.0], [0.506, 0.0, 0.0], [0.99, 0.0, 0.0]]
+    T_est[:, :3, :3] = Rotation.from_euler("z", [[1.04], [5.06 + 2.0], [9.9]], degrees=True).as_matrix()
     position_m, angle_deg = pose_errors(t_est, T_est, t_ref, T_ref)
-    np.testing.assert_allclose(position_m, [0.02, 0.0], atol=1e-12)
-    np.testing.assert_allclose(angle_deg, [0.0, 2.0], atol=1e-9)
+    np.testing.assert_allclose(position_m, [0.02, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(angle_deg, [0.0, 2.0, 0.0], atol=1e-6)

@@ -170,10 +170,12 @@ def test_the_head_pose_in_the_room_through_the_chessboard_at_the_start(tmp_path)
     _, lines = replay_vio(log, calibration, out, f"vio.board={board['board']}", "vio.room_camera=kinect")
     with LogReader(out) as reader:
         room = [msg.record for msg in reader.messages(["/vio/room_pose"])]
-        (anchor,) = [msg.record for msg in reader.messages(["/vio/anchor"])]
+        anchors = [msg.record for msg in reader.messages(["/vio/anchor"])]
     assert any(line.startswith("started on the board") for line in lines)
     assert any(line.startswith("the room camera 'kinect' sees the board") for line in lines)
-    assert (anchor.parent_frame_id, anchor.child_frame_id) == ("kinect", "vio_world")
+    # the anchor follows the smoother's estimate of the board: a new one whenever it moved
+    assert anchors and {(a.parent_frame_id, a.child_frame_id) for a in anchors} == {("kinect", "vio_world")}
+    assert anchors[0].t_ns == room[0].t_ns and np.all(np.diff([a.t_ns for a in anchors]) > 0)
     assert {p.parent_frame_id for p in room} == {"kinect"} and (room[0].t_ns - head[0][0]) * 1e-9 < 2.0
     mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
     T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
@@ -182,5 +184,6 @@ def test_the_head_pose_in_the_room_through_the_chessboard_at_the_start(tmp_path)
         [p.t_ns for p in room], [transform_from_pos_quat(p.translation_m, p.quat_xyzw) for p in room],
         [t for t, _ in head], [T_kinect_world @ T @ T_head_imu for _, T in head])
     print(f"slam3d in the room, 20 s: {np.mean(angle_deg):.2f} deg, {np.mean(position_m) * 100:.1f} cm mean")
-    # 0.6 deg and 6 cm here (the paper's VINS-Mono: 1.4 deg, 8.4 cm; the goal: 0.5 deg, 3 cm)
-    assert np.mean(angle_deg) < 1.0 and np.mean(position_m) < 0.09
+    # 0.1 deg and 1.3 cm here, with the board's views in the smoother (0.6 deg and 6 cm when only the start
+    # used them); the paper's VINS-Mono: 1.4 deg, 8.4 cm; the goal over 2 minutes: 0.5 deg, 3 cm
+    assert np.mean(angle_deg) < 0.3 and np.mean(position_m) < 0.03

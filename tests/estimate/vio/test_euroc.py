@@ -52,7 +52,8 @@ def test_vio_beats_the_published_figures_on_the_excerpt(inputs, truth):
     backend.start(start.t_ns, start.R_world_imu, start.gyro_bias_rad_s)
     states = feed(inputs, backend, after_ns=start.t_ns)
     assert len(states) == 561 and sum(s.still for s in states) > 30  # most of the rest before take-off is seen still
-    assert backend.keyframes_in_solver <= 4.0 * 20 + 2  # the 4 s window at 20 Hz: older keyframes marginalised
+    window_s = backend.settings.window_s
+    assert backend.keyframes_in_solver <= window_s * 20 + 2  # the window at 20 Hz: older keyframes marginalised
     t_gt, p_gt = truth[:, 0].astype(np.int64), truth[:, 1:4]
     online = absolute_trajectory_error([s.t_ns for s in states], [s.T_world_imu[:3, 3] for s in states], t_gt, p_gt)
     t_key, T_key = backend.smoothed_trajectory()

@@ -106,3 +106,40 @@ def test_a_board_start_fixes_the_scale_and_ties_the_world_to_the_board():
     assert position_error_m.max() < 0.005
     speed_true = trajectory.position_world(t_frames, 1) @ T_world_sim[:3, :3].T
     assert np.abs(init.velocity_world_m_s - speed_true).max() < 0.03
+
+
+def test_the_back_end_keeps_the_board_as_a_variable_its_views_pin():
+    """The board start hands the back end a board 1 deg and 3 cm off (its gravity from a second of views):
+    the views, one BetweenFactorPose3 per keyframe, bring the board back to within their own noise, and
+    the board stays in the solver (never marginalised) however long the window."""
+    from estimate.vio.backend import BackendSettings, VioBackend
+
+    trajectory, (t_imu, gyro, accel), frames = moving_rig(amplitude_m=0.02)
+    rng = np.random.default_rng(5)
+    T_world_sim = make_transform(Rotation.from_euler("x", 90, degrees=True).as_matrix(), [0.0, 0.0, 0.0])  # y up -> z up
+    T_world_board = T_world_sim @ make_transform(np.diag([-1.0, -1.0, 1.0]), [0.2, 1.5, 1.5])
+    times_s = np.array([f.t_ns for f in frames]) * 1e-9
+    T_world_imu = T_world_sim @ trajectory.transforms_world_head(times_s) @ T_HEAD_IMU
+    views = []
+    for frame, T in zip(frames, T_world_imu):
+        T_cam_board = np.linalg.inv(T @ T_IMU_CAM) @ T_world_board
+        T_cam_board[:3, :3] = Rotation.from_rotvec(rng.normal(0, np.radians(0.05), 3)).as_matrix() @ T_cam_board[:3, :3]
+        T_cam_board[:3, 3] += rng.normal(0, 0.001, 3)
+        views.append((frame.t_ns, T_cam_board, np.diag(np.r_[np.full(3, np.radians(0.05) ** 2), np.full(3, 1e-6)])))
+    backend = VioBackend(T_IMU_CAM, FOCAL_PX, noise=NOISE, settings=BackendSettings(window_s=0.5))
+    with pytest.raises(EstimatorError, match="after start"):
+        backend.add_board(T_world_board, views)
+    velocity = T_world_sim[:3, :3] @ trajectory.position_world(times_s[:1], 1)[0]
+    backend.start(frames[0].t_ns, T_world_imu[0, :3, :3], BIAS, position_m=T_world_imu[0, :3, 3], velocity_m_s=velocity)
+    with pytest.raises(EstimatorError, match="first keyframe"):
+        backend.add_board(T_world_board, views[1:])
+    T_off = T_world_board @ make_transform(Rotation.from_euler("y", 1.0, degrees=True).as_matrix(), [0.03, 0.0, 0.0])
+    backend.add_board(T_off, views)
+    for sample in zip(t_imu, gyro, accel):
+        backend.add_imu(*sample)
+    states = [backend.add_frame(frame) for frame in frames[1:]]
+    error = np.linalg.inv(T_world_board) @ backend.T_world_board
+    assert np.degrees(Rotation.from_matrix(error[:3, :3]).magnitude()) < 0.1 and np.linalg.norm(error[:3, 3]) < 0.003
+    position_error_m = [np.linalg.norm(s.T_world_imu[:3, 3] - T[:3, 3]) for s, T in zip(states, T_world_imu[1:])]
+    assert max(position_error_m) < 0.005
+    assert backend.keyframes_in_solver < len(frames)  # the window marginalised keyframes, not the board
