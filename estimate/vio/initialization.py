@@ -44,7 +44,8 @@ from acquire.errors import EstimatorError
 from estimate.vio.imu import ImuNoise
 from estimate.vio.inputs import FeatureFrame
 
-__all__ = ["InitSettings", "CalibrationMismatch", "Initialization", "initialize", "initialize_from_board"]
+__all__ = ["InitSettings", "CalibrationMismatch", "Initialization", "initialize", "initialize_from_board",
+           "check_rotations"]
 
 
 @dataclass(frozen=True)
@@ -94,17 +95,41 @@ def initialize(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_i
                              f"mean specific force scatters {np.std(force_norms):.3f} m/s^2, under "
                              f"{settings.min_accel_sd_m_s2}: metric scale is not observable); move it, not only "
                              f"turn it")
-    R_bc, t_bc = T_imu_cam[:3, :3], T_imu_cam[:3, 3]
+    t_bc = T_imu_cam[:3, 3]
+    pieces, T_c0_c, R_c0_b, bias = _visual_rotations(frames, t_imu, gyro, accel, T_imu_cam, focal_px, noise, settings)
+    deltas = [_preintegrate(piece, bias, noise) for piece in pieces]
+    v, g, s, g_norm0 = _align(T_c0_c[:, :3, 3], R_c0_b, t_bc, deltas, noise.gravity_m_s2, settings)
+    return _in_world([f.t_ns for f in frames], R_c0_b, s * T_c0_c[:, :3, 3] - R_c0_b @ t_bc, v, g, bias, s, g_norm0,
+                     c0_is_board=False)
+
+
+def check_rotations(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_imu_cam: np.ndarray,
+                    focal_px: float, *, noise: ImuNoise = ImuNoise(), settings: InitSettings = InitSettings()) -> float:
+    """The camera-IMU calibration checked on a window of ``frames``: step 1's rotations against the gyro's
+    (steps 1-2 of :func:`initialize`, without its need of acceleration); the gyro bias they give.
+
+    Raises :class:`CalibrationMismatch` when they disagree, EstimatorError when the window cannot tell
+    (too little parallax or too few tracks: try a later one)."""
+    if len(frames) < 4:
+        raise EstimatorError(f"a rotation check needs a window of at least 4 keyframes, got {len(frames)}")
+    t_imu = np.asarray(t_imu_ns, np.int64)
+    gyro, accel = np.asarray(gyro_rad_s, float), np.asarray(accel_m_s2, float)
+    *_, bias = _visual_rotations(frames, t_imu, gyro, accel, T_imu_cam, focal_px, noise, settings)
+    return bias
+
+
+def _visual_rotations(frames, t_imu, gyro, accel, T_imu_cam: np.ndarray, focal_px: float, noise: ImuNoise,
+                      settings: InitSettings):
+    """Steps 1-2: ``(IMU pieces per interval, T_c0_c (N, 4, 4) up to scale, R_c0_b (N, 3, 3), gyro bias)``
+    with the camera's rotations checked against the gyro's (module docstring)."""
+    R_bc = T_imu_cam[:3, :3]
     pieces = [_imu_between(t_imu, gyro, accel, a.t_ns, b.t_ns) for a, b in zip(frames, frames[1:])]
     _check_translation_parallax(frames, pieces, R_bc, focal_px, noise, settings)
     T_c0_c = _visual_sfm(frames, focal_px, settings)
     R_c0_b = T_c0_c[:, :3, :3] @ R_bc.T
     bias = _gyro_bias(pieces, R_c0_b, noise)
     _check_rotations(pieces, R_c0_b, bias, noise, settings)
-    deltas = [_preintegrate(piece, bias, noise) for piece in pieces]
-    v, g, s, g_norm0 = _align(T_c0_c[:, :3, 3], R_c0_b, t_bc, deltas, noise.gravity_m_s2, settings)
-    return _in_world([f.t_ns for f in frames], R_c0_b, s * T_c0_c[:, :3, 3] - R_c0_b @ t_bc, v, g, bias, s, g_norm0,
-                     c0_is_board=False)
+    return pieces, T_c0_c, R_c0_b, bias
 
 
 def initialize_from_board(t_ns, T_board_cam: np.ndarray, t_imu_ns, gyro_rad_s, accel_m_s2, T_imu_cam: np.ndarray,

@@ -29,6 +29,10 @@ blackout the IMU bridges (2 s on EuRoC: 0.15 m of drift at most, then the tracks
 A start that finds the camera's rotations disagreeing with the gyro's
 (:class:`estimate.vio.initialization.CalibrationMismatch`) ``max_calibration_mismatches`` times
 in a row raises ConfigError: a wrong camera-IMU calibration is an error, not a wait for motion.
+The still start sees no rotation, so after it the pipeline keeps checking windows of the frames
+that follow (:func:`estimate.vio.initialization.check_rotations`, as the window moves on) until
+one agrees, logged; ``max_calibration_mismatches`` windows in a row that disagree raise the same
+ConfigError, instead of a drift as silent as it is wrong.
 
 The defaults keep every frame of a 20 Hz
 camera and every other of a 30 Hz one: on EuRoC's excerpt a 10 px parallax rule (VINS-Mono's)
@@ -46,7 +50,8 @@ import numpy as np
 from acquire.errors import ConfigError, EstimatorError
 from estimate.vio.backend import BackendSettings, VioBackend, VioState
 from estimate.vio.imu import ImuNoise, static_start
-from estimate.vio.initialization import CalibrationMismatch, InitSettings, initialize, initialize_from_board
+from estimate.vio.initialization import (CalibrationMismatch, InitSettings, check_rotations, initialize,
+                                        initialize_from_board)
 from estimate.vio.inputs import FeatureFrame
 
 __all__ = ["PipelineSettings", "VioPipeline"]
@@ -97,6 +102,8 @@ class VioPipeline:
         self._static_tried = False
         self._keyframe: FeatureFrame | None = None  # the back end's last keyframe
         self._lost_since: int | None = None  # the first keyframe of a run with too few features
+        self._checking = False  # after a still start: the calibration's rotations still to be checked
+        self._next_check_ns = 0  # ... on the window that ends at or after this
 
     @property
     def started(self) -> bool:
@@ -112,7 +119,8 @@ class VioPipeline:
         sample = (int(t_ns), np.asarray(gyro_rad_s, float), np.asarray(accel_m_s2, float))
         if self.started:
             self.backend.add_imu(*sample)
-            return
+            if not self._checking:
+                return
         self._imu.append(sample)
         while self._imu and sample[0] - self._imu[0][0] > self.settings.keep_imu_s * 1e9:
             self._imu.popleft()
@@ -136,6 +144,8 @@ class VioPipeline:
                 return None
             state = self.backend.add_frame(frame)
             self._keyframe = frame
+            if self._checking:
+                self._check_calibration(frame)
             return state
         self._frames.append(frame)
         if len(self._board_views) >= max(self.settings.board_views, self._board_views_tried + 1) \
@@ -164,7 +174,7 @@ class VioPipeline:
         self.backend, self.restarts = self._new_backend(), self.restarts + 1
         self._keyframe = self._lost_since = None
         self._frames.clear()
-        self._static_tried = False
+        self._static_tried = self._checking = False
         self.start_kind = ""  # the new world is not tied to the board
         return True
 
@@ -201,7 +211,32 @@ class VioPipeline:
         self.start_kind = "still"
         self._event(start.t_ns, f"started still: gyro bias {np.round(start.gyro_bias_rad_s, 4).tolist()} rad/s")
         self._catch_up(start.t_ns)
+        self._checking, self._next_check_ns = True, start.t_ns
+        self._frames.clear()
         return True
+
+    def _check_calibration(self, keyframe: FeatureFrame) -> None:
+        """After a still start: a rotation check each time the window of keyframes moved by one (module docstring)."""
+        s = self.settings
+        self._frames.append(keyframe)
+        window = list(self._frames)[::-1][::s.init_stride][::-1]
+        if len(window) < s.init_keyframes or keyframe.t_ns < self._next_check_ns:
+            return
+        self._next_check_ns = keyframe.t_ns + (window[-1].t_ns - window[-2].t_ns)  # the window moved by one
+        t, gyro, accel = self._imu_arrays()
+        try:
+            check_rotations(window, t, gyro, accel, self.T_imu_cam, self.focal_px, noise=self.noise,
+                            settings=self.init_settings)
+        except CalibrationMismatch as exc:
+            self._event(keyframe.t_ns, f"calibration check: {exc}")
+            self._failed_start(exc)
+            return
+        except EstimatorError:
+            return  # this window cannot tell (no parallax): a later one will
+        self._checking, self._mismatches = False, 0
+        self._frames.clear()
+        self._imu.clear()
+        self._event(keyframe.t_ns, "calibration checked: the camera's rotations agree with the gyroscope's")
 
     def _start_on_board(self) -> bool:
         s = self.settings
@@ -241,7 +276,8 @@ class VioPipeline:
         """A start that failed for a wrong calibration, again and again, is an error, not a wait for motion."""
         self._mismatches = self._mismatches + 1 if isinstance(exc, CalibrationMismatch) else 0
         if self._mismatches >= self.settings.max_calibration_mismatches:
-            raise ConfigError(f"the VIO cannot start: {self._mismatches} tries in a row found that {exc}")
+            raise ConfigError(f"the VIO {'stops' if self.started else 'cannot start'}: {self._mismatches} tries in a "
+                              f"row found that {exc}")
 
     def _catch_up(self, t_ns: int) -> None:
         """The frames already here after the start become keyframes by the usual rule (their poses were

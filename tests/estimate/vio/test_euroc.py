@@ -140,3 +140,18 @@ def test_a_wrong_camera_imu_calibration_is_an_error_not_a_drift(inputs):
     with pytest.raises(ConfigError, match="10 tries in a row .* camera-IMU calibration is wrong"):
         feed(inputs, pipeline, from_frame=150)  # in flight: no static start, which the camera plays no part in
     assert not pipeline.started
+
+
+def test_a_wrong_calibration_after_a_still_start_is_an_error_too(inputs):
+    """The still start (EuRoC's first seconds on the ground) cannot see the calibration: the windows after
+    it are checked until one agrees, so the same wrong T_imu_cam stops the VIO once the drone flies."""
+    from estimate.vio.pipeline import VioPipeline
+
+    pipeline = VioPipeline(np.linalg.inv(inputs.T_imu_cam), inputs.focal_px)
+    with pytest.raises(ConfigError, match="VIO stops: 10 tries in a row .* camera-IMU calibration is wrong"):
+        feed(inputs, pipeline)
+    assert pipeline.start_kind == "still"
+    right = VioPipeline(inputs.T_imu_cam, inputs.focal_px)
+    feed(inputs, right)
+    checked = [what for _, what in right.events if what.startswith("calibration checked")]
+    assert right.start_kind == "still" and len(checked) == 1
