@@ -5,6 +5,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 APT_PACKAGES := libusb-1.0-0 libopenni2-0 libopenni2-dev gcc libc6-dev
 PYTEST_ARGS ?=
+# pytest-xdist workers for make test (the fixed-port tests share one: tests/conftest.py)
+TEST_WORKERS ?= auto
 
 .PHONY: demo test bench system-deps setup clean
 
@@ -12,7 +14,7 @@ demo: setup
 	$(BIN)/gazerig demo
 
 test: setup
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup $(PYTEST_ARGS)
 
 bench: setup
 	$(BIN)/python benchmarks/clock_sync.py

@@ -19,10 +19,11 @@ imu-camera`` and the mounting drawing give). Printed, measured in this run:
 * speed: the replay's wall time against the session's 120 s (goal: at least real time on one
   core, the baseline) and the estimator's per-keyframe split, front end / back end.
 
-``--duration`` and ``--images`` (the rendered fisheye images through the front end instead of the
-tracks) change the run. Asserts nothing.
+``--duration``, ``--seed`` (another subject's session: its plan, noise and start) and ``--images``
+(the rendered fisheye images through the front end instead of the tracks) change the run.
+Asserts nothing.
 
-    python benchmarks/vio_sim.py [--duration 120] [--images]
+    python benchmarks/vio_sim.py [--duration 120] [--seed 0] [--images]
 """
 
 from __future__ import annotations
@@ -75,13 +76,14 @@ def room_errors(poses, truth: dict, head) -> tuple[np.ndarray, np.ndarray]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=120.0)
+    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--images", action="store_true", help="track the rendered fisheye images")
     args = parser.parse_args()
     scenario = "slam3d_images" if args.images else "slam3d"
     with tempfile.TemporaryDirectory() as tmp:
         log, out = Path(tmp) / f"{scenario}.mcap", Path(tmp) / "vio.mcap"
-        assert gazerig(["simulate", scenario, "--duration", str(args.duration), "--out", str(log),
-                        "--no-ground-truth-files"]) == 0
+        assert gazerig(["simulate", scenario, "--duration", str(args.duration), "--seed", str(args.seed),
+                        "--out", str(log), "--no-ground-truth-files"]) == 0
         truth, head = session_truth(log)
         board = truth["anchor_board"]
         options = [f"vio.imu_camera={imu_camera_file(truth, Path(tmp) / 'imu_camera.yaml')}", "vio.imu=zr300",

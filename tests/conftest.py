@@ -6,6 +6,23 @@ from pathlib import Path
 import pytest
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+TESTS = Path(__file__).resolve().parent
+# modules whose emulators bind the hardware's own fixed ports (the Tobii client hard-codes 80 and 49152)
+# or probe them expecting nothing there: two workers at once would collide
+FIXED_PORT_TESTS = {TESTS / "drivers" / "tobii_g2" / "test_public_client.py", TESTS / "drivers" / "test_discovery.py"}
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """With pytest-xdist (``make test`` runs a worker per core, ``--dist loadgroup``) a module's tests run
+    on one worker, so its module-scoped fixtures (simulated sessions that take seconds) are made once;
+    the fixed-port modules share one worker, one after another (every other emulator takes the ports
+    the system gives it, port 0)."""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    for item in items:
+        path = Path(str(item.path))
+        group = "fixed_ports" if path in FIXED_PORT_TESTS else str(path.relative_to(TESTS))
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture

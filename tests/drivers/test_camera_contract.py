@@ -206,9 +206,12 @@ def test_the_slam_rig_set_records_together(tmp_path):
     from acquire.session import Session
     from drivers.natnet.twin import EmulatedNatNet, EmulatedNatNetSettings
     from drivers.openni.camera import OpenNICamera, OpenNISettings
-    from drivers.sim.twin import SimLabDevice, SimLabSettings
+    from drivers.sim.twin import SimLabDevice, SimLabSettings, shared_session
     from drivers.tobii_g2.twin import EmulatedGlasses, EmulatedGlassesSettings
 
+    # the slam twin's session generated first (its rendered images take seconds, which a 2 s session would
+    # spend waiting for the device to open), as a rig's twin is before a recording that matters
+    shared_session("slam3d_images", 4, 3.0)
     devices = [SimLabDevice("slam", SimLabSettings(scenario="slam3d_images", seed=4, loop_s=3.0)),
                OpenNICamera("kinect", OpenNISettings(uri="Dummy")),
                EmulatedGlasses("glasses", EmulatedGlassesSettings(scenario="slam3d", seed=4, loop_s=LOOP_S,
