@@ -278,7 +278,27 @@ class VioEstimator(Estimator):
     def finish(self) -> list[Output]:
         if not self.timing.frames:
             return []
-        return [("/vio/log", LogLine(self._last_keyframe_ns, LogLevel.INFO, self.timing.summary(), name="vio"))]
+        out = [("/vio/log", LogLine(self._last_keyframe_ns, LogLevel.INFO, self.timing.summary(), name="vio"))]
+        why = self._unanchored_reason()
+        if why:
+            out.append(("/vio/log", LogLine(self._last_keyframe_ns, LogLevel.WARNING, why, name="vio")))
+        return out
+
+    def _unanchored_reason(self) -> str:
+        """Why a replay asked to anchor to the room camera gave no ``/vio/room_pose``, or ""."""
+        if not self.room_image_topic or self._T_room_world is not None:
+            return ""
+        if self._room_viewer is None:
+            return (f"no room anchor: no {self.room_calibration_topic} in the log, so {self.room_image_topic} "
+                    f"could not be searched for the board")
+        if self._T_room_board is None:
+            return (f"no room anchor: the board {self.board} was not found whole in any {self.room_image_topic} "
+                    f"image (it must stand where the room camera sees every inner corner during the start)")
+        if self._pipeline is None or self._pipeline.start_kind != "board":
+            return (f"no room anchor: the VIO did not start on the board {self.board} (under "
+                    f"{self._pipeline.settings.board_views if self._pipeline else '?'} views of it in "
+                    f"{self.image_topic}, or they did not fit); the estimate is in its own world frame")
+        return "no room anchor: tracking was lost after the board start, and the new world is not tied to the board"
 
     def _check_imu(self, t_frame_ns: int) -> None:
         """Frames for ``NO_IMU_S`` without one IMU sample: the IMU topic is wrong or empty (an error, not a wait)."""

@@ -187,3 +187,19 @@ def test_the_head_pose_in_the_room_through_the_chessboard_at_the_start(tmp_path)
     # 0.1 deg and 1.3 cm here, with the board's views in the smoother (0.6 deg and 6 cm when only the start
     # used them); the paper's VINS-Mono: 1.4 deg, 8.4 cm; the goal over 2 minutes: 0.5 deg, 3 cm
     assert np.mean(angle_deg) < 0.3 and np.mean(position_m) < 0.03
+
+
+def test_a_room_anchor_that_never_came_is_said_at_the_end(tmp_path):
+    """Anchoring asked for with a board neither camera shows (the wrong size given): the replay runs in the
+    VIO's own world and its log ends with a warning that names what was missing."""
+    log, calibration, _ = simulated_session(tmp_path, "slam3d", 4.0)
+    out = tmp_path / "vio.mcap"
+    assert main(["replay", str(log), "--estimator", "vio", "--option", f"vio.imu_camera={calibration}",
+                 "--option", "vio.board=chessboard:5x3:0.15", "--option", "vio.room_camera=kinect",
+                 "--out", str(out)]) == 0
+    with LogReader(out) as reader:
+        warnings = [msg.record.message for msg in reader.messages(["/vio/log"])
+                    if msg.record.level == m.LogLevel.WARNING]
+        assert "/vio/room_pose" not in reader.topics
+    assert warnings[-1] == ("no room anchor: the board chessboard:5x3:0.15 was not found whole in any /kinect/color "
+                            "image (it must stand where the room camera sees every inner corner during the start)")
