@@ -84,7 +84,7 @@ class BackendSettings:
     # the fixed-lag smoother's window; None keeps every keyframe (plain ISAM2). Longer windows drift less
     # and cost more (a track's factor spans up to half of it): on the simulated 2-minute slam3d session
     # 4 s drifts to 0.38 deg / 3.4 cm mean in the room at 28 ms a keyframe, 5 s 0.17 deg / 2.2 cm at
-    # 38 ms, 6 s 0.10 deg / 1.4 cm at 67 ms (under real time at 15 keyframes a second); EuRoC's 30 s
+    # 38 ms, 6 s 0.10 deg / 1.4 cm at 67 ms (only just real time at 15 keyframes a second); EuRoC's 30 s
     # do not notice
     window_s: float | None = 5.0
     extra_iterations: int = 1  # solver updates without new factors after each keyframe's
@@ -277,11 +277,14 @@ class VioBackend:
         """Keyframe ``k``'s board view (the one within ``board_match_ns`` of ``t_ns``), if it had one."""
         if not self._board_views:
             return
+        match_ns = self.settings.board_match_ns
         times = np.fromiter(self._board_views, np.int64)
         nearest = int(times[np.argmin(np.abs(times - t_ns))])
-        if abs(nearest - t_ns) <= self.settings.board_match_ns:
+        if abs(nearest - t_ns) <= match_ns:
             T_imu_board, noise = self._board_views.pop(nearest)
             graph.add(self._gtsam.BetweenFactorPose3(_keys(k)[0], _board_key(), T_imu_board, noise))
+        for t in times[times < t_ns - match_ns]:  # views of frames that were no keyframe: none will come
+            self._board_views.pop(int(t), None)
 
     # --- IMU -------------------------------------------------------------------------------
 
