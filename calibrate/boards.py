@@ -233,6 +233,12 @@ def _detect_chessboard(grey: np.ndarray, board: BoardSpec, refine: bool):
     if not found or corners is None:
         return None, (f"no {board.corner_grid[0]}x{board.corner_grid[1]} chessboard found "
                       f"(whole board in view, in focus, not too oblique?)")
+    height, width = grey.shape
+    uv = corners.reshape(-1, 2)
+    if np.any(uv < 0) or np.any(uv[:, 0] > width - 1) or np.any(uv[:, 1] > height - 1):
+        # (the exhaustive search can fit a smaller grid than the board's with corners off the image)
+        return None, (f"a {board.corner_grid[0]}x{board.corner_grid[1]} grid found with corners outside the "
+                      f"image: not this board whole (check the board's size, or bring it all into view)")
     corners = _black_first(grey, corners.reshape(-1, 1, 2).astype(np.float32), board.corner_grid)
     if refine:
         half = _refine_half_window(corners[:, 0].astype(np.float64), board.corner_grid)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acquire.errors import ConfigError
+from acquire.errors import CalibrationError, ConfigError
 from acquire.messages import CameraCalibration
 
 __all__ = ["BoardView", "BoardViewer", "room_from_world"]
@@ -68,10 +68,15 @@ class BoardViewer:
         from calibrate.boards import detect_board
         from calibrate.pose_uncertainty import board_pose_covariance
 
-        detection, _ = detect_board(image, self.board)
-        if detection is None or len(detection.ids) < self.board.n_corners:
+        import cv2
+
+        try:  # an image the detector or PnP chokes on is one without the board: the stream goes on
+            detection, _ = detect_board(image, self.board)
+            if detection is None or len(detection.ids) < self.board.n_corners:
+                return None
+            T_cam_board, rms_px = board_pose_pnp(detection, self.intrinsics)
+        except (cv2.error, CalibrationError):
             return None
-        T_cam_board, rms_px = board_pose_pnp(detection, self.intrinsics)
         if rms_px > self.max_rms_px:
             return None
         K, D, model = self.intrinsics.K, self.intrinsics.D, self.intrinsics.model

@@ -104,6 +104,15 @@ def test_no_board_gives_none_and_the_reason():
         BoardDetection(np.zeros((3, 2)), np.zeros((2, 3)), np.arange(3), (640, 480))
 
 
+def test_a_grid_found_with_corners_off_the_image_is_no_detection(monkeypatch):
+    """The exhaustive chessboard search can fit a grid smaller than the board's whose corners fall off the
+    image (seen on a 5x3 search of a 7x4 board's view); cornerSubPix would raise on them."""
+    grid = np.stack(np.meshgrid(np.arange(5) * 40.0 - 20.0, np.arange(3) * 40.0 + 100.0), axis=-1).reshape(-1, 1, 2)
+    monkeypatch.setattr(cv2, "findChessboardCornersSB", lambda *a, **k: (True, grid.astype(np.float32)))
+    detection, reason = detect_board(np.full((480, 640), 128, np.uint8), "chessboard:5x3:0.1")
+    assert detection is None and "corners outside the image" in reason
+
+
 def test_rendered_chessboard_corners_are_sub_pixel():
     """A chessboard drawn with exact (area-averaged) edges (cv2.resize INTER_AREA of a 10x image),
     black outside corner 0 as in the board frame."""
