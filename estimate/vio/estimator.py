@@ -295,8 +295,7 @@ class VioEstimator(Estimator):
             return (f"no room anchor: the board {self.board} was not found whole in any {self.room_image_topic} "
                     f"image (it must stand where the room camera sees every inner corner during the start)")
         if self._pipeline is None or self._pipeline.start_kind != "board":
-            return (f"no room anchor: the VIO did not start on the board {self.board} (under "
-                    f"{self._pipeline.settings.board_views if self._pipeline else '?'} views of it in "
+            return (f"no room anchor: the VIO did not start on the board {self.board} (too few views of it in "
                     f"{self.image_topic}, or they did not fit); the estimate is in its own world frame")
         return "no room anchor: tracking was lost after the board start, and the new world is not tied to the board"
 
