@@ -104,9 +104,9 @@ def initialize(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_i
 
 
 def check_rotations(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2, T_imu_cam: np.ndarray,
-                    focal_px: float, *, noise: ImuNoise = ImuNoise(), settings: InitSettings = InitSettings()) -> float:
+                    focal_px: float, *, noise: ImuNoise = ImuNoise(), settings: InitSettings = InitSettings()) -> None:
     """The camera-IMU calibration checked on a window of ``frames``: step 1's rotations against the gyro's
-    (steps 1-2 of :func:`initialize`, without its need of acceleration); the gyro bias they give.
+    (steps 1-2 of :func:`initialize`, without its need of acceleration).
 
     Raises :class:`CalibrationMismatch` when they disagree, EstimatorError when the window cannot tell
     (too little parallax or too few tracks: try a later one)."""
@@ -114,8 +114,7 @@ def check_rotations(frames: list[FeatureFrame], t_imu_ns, gyro_rad_s, accel_m_s2
         raise EstimatorError(f"a rotation check needs a window of at least 4 keyframes, got {len(frames)}")
     t_imu = np.asarray(t_imu_ns, np.int64)
     gyro, accel = np.asarray(gyro_rad_s, float), np.asarray(accel_m_s2, float)
-    *_, bias = _visual_rotations(frames, t_imu, gyro, accel, T_imu_cam, focal_px, noise, settings)
-    return bias
+    _visual_rotations(frames, t_imu, gyro, accel, T_imu_cam, focal_px, noise, settings)
 
 
 def _visual_rotations(frames, t_imu, gyro, accel, T_imu_cam: np.ndarray, focal_px: float, noise: ImuNoise,

@@ -139,7 +139,8 @@ def test_the_back_end_keeps_the_board_as_a_variable_its_views_pin():
         backend.add_imu(*sample)
     states = [backend.add_frame(frame) for frame in frames[1:]]
     error = np.linalg.inv(T_world_board) @ backend.T_world_board
-    assert np.degrees(Rotation.from_matrix(error[:3, :3]).magnitude()) < 0.1 and np.linalg.norm(error[:3, 3]) < 0.003
+    # each view 0.05 deg and 1 mm off (1.3 mm more at the board's 1.5 m through its rotation): 0.04 deg, 1.1 mm here
+    assert np.degrees(Rotation.from_matrix(error[:3, :3]).magnitude()) < 0.07 and np.linalg.norm(error[:3, 3]) < 0.002
     position_error_m = [np.linalg.norm(s.T_world_imu[:3, 3] - T[:3, 3]) for s, T in zip(states, T_world_imu[1:])]
     assert max(position_error_m) < 0.005
     assert backend.keyframes_in_solver < len(frames)  # the window marginalised keyframes, not the board
