@@ -2,11 +2,12 @@
 
 A 2-minute slam3d session of the simulated lab (drivers.sim: the subject stands at the grid
 positions of the 4.0 x 3.35 m area turning the head, walks between them; the ZR300-like fisheye's
-feature tracks at 30 Hz and its BMI055 IMU at 200 Hz; a chessboard seen by the SLAM camera and the
-Kinect during the first seconds), replayed as a user would:
+rendered images at 30 Hz and its BMI055 IMU at 200 Hz; a chessboard seen by the SLAM camera and the
+Kinect during the first seconds), replayed as a user would, the front end tracking the images and
+the loop closure on (its default with images):
 
-    gazerig simulate slam3d --duration 120 --out slam3d.mcap
-    gazerig replay slam3d.mcap --estimator vio --option vio.imu=zr300 \\
+    gazerig simulate slam3d_images --duration 120 --out slam3d.mcap
+    gazerig replay slam3d.mcap --estimator vio --option vio.imu=zr300 --option vio.source=images \\
         --option vio.board=chessboard:COLSxROWS:SQUARE --option vio.room_camera=kinect
 
 The camera-IMU calibration is the simulated mounting and time offset (what ``gazerig calibrate
@@ -14,16 +15,17 @@ imu-camera`` and the mounting drawing give). Printed, measured in this run:
 
 * accuracy in the room (the Kinect's frame, as the paper measures against OptiTrack), no
   trajectory alignment: mean orientation error (goal at most 0.5 deg) and mean position error
-  (goal at most 3 cm; the paper's VINS-Mono: 1.4 +- 0.9 deg, 8.4 +- 5.9 cm); for reference the
+  (goal at most 3 cm; the paper's VINS-Mono: 1.4 +- 0.9 deg, 8.4 +- 5.9 cm), of the loop-corrected
+  poses and of the odometry alone (``/vio/odometry`` through the same anchor); for reference the
   RMS ATE after an SE(3) alignment;
 * speed: the replay's wall time against the session's 120 s (goal: at least real time on one
   core, the baseline) and the estimator's per-keyframe split, front end / back end.
 
-``--duration``, ``--seed`` (another subject's session: its plan, noise and start) and ``--images``
-(the rendered fisheye images through the front end instead of the tracks) change the run.
-Asserts nothing.
+``--duration``, ``--seed`` (another subject's session: its plan, noise and start) and ``--features``
+(the simulator's feature tracks instead of the images: no front end, no loop closure; four times
+faster to simulate) change the run. Asserts nothing.
 
-    python benchmarks/vio_sim.py [--duration 120] [--seed 0] [--images]
+    python benchmarks/vio_sim.py [--duration 120] [--seed 0] [--features]
 """
 
 from __future__ import annotations
@@ -63,13 +65,14 @@ def imu_camera_file(truth: dict, path: Path) -> Path:
         values={"t_offset_s": -truth["slam_camera"]["camera_imu_time_offset_s"]}))
 
 
-def room_errors(poses, truth: dict, head) -> tuple[np.ndarray, np.ndarray]:
-    """Per estimated pose ``T_kinect_imu``: position (m) and orientation (deg) error against the truth at its time."""
+def room_errors(poses, truth: dict, head, T_kinect_pose_parent: np.ndarray = np.eye(4)) -> tuple[np.ndarray, np.ndarray]:
+    """Per estimated pose ``T_kinect_imu`` (``T_kinect_pose_parent @ pose``): position (m) and orientation (deg)
+    error against the truth at its time."""
     mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
     T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
     T_kinect_world = np.linalg.inv(np.array(truth["T_world_kinect"]))
     T_true = [T_kinect_world @ T @ T_head_imu for _, T in head]
-    T_est = [transform_from_pos_quat(p.translation_m, p.quat_xyzw) for p in poses]
+    T_est = [T_kinect_pose_parent @ transform_from_pos_quat(p.translation_m, p.quat_xyzw) for p in poses]
     return pose_errors([p.t_ns for p in poses], T_est, [t for t, _ in head], T_true)
 
 
@@ -77,9 +80,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=120.0)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--images", action="store_true", help="track the rendered fisheye images")
+    parser.add_argument("--features", action="store_true", help="the simulated feature tracks, not the images")
     args = parser.parse_args()
-    scenario = "slam3d_images" if args.images else "slam3d"
+    scenario = "slam3d" if args.features else "slam3d_images"
     with tempfile.TemporaryDirectory() as tmp:
         log, out = Path(tmp) / f"{scenario}.mcap", Path(tmp) / "vio.mcap"
         assert gazerig(["simulate", scenario, "--duration", str(args.duration), "--seed", str(args.seed),
@@ -88,7 +91,7 @@ def main() -> None:
         board = truth["anchor_board"]
         options = [f"vio.imu_camera={imu_camera_file(truth, Path(tmp) / 'imu_camera.yaml')}", "vio.imu=zr300",
                    f"vio.board=chessboard:{board['cols']}x{board['rows']}:{board['square_m']}",
-                   "vio.room_camera=kinect", *(["vio.source=images"] if args.images else [])]
+                   "vio.room_camera=kinect", *([] if args.features else ["vio.source=images"])]
         began = time.perf_counter()
         assert gazerig(["replay", str(log), "--estimator", "vio", *[x for o in options for x in ("--option", o)],
                         "--out", str(out)]) == 0
@@ -96,9 +99,12 @@ def main() -> None:
         with LogReader(out) as reader:
             room = [m.record for m in reader.messages(["/vio/room_pose"])]
             keyframes = [m.record for m in reader.messages(["/vio/pose"])]
+            odometry = [m.record for m in reader.messages(["/vio/odometry"])] if "/vio/odometry" in reader.topics else []
+            anchors = [m.record for m in reader.messages(["/vio/anchor"])] if "/vio/anchor" in reader.topics else []
             lines = [m.record.message for m in reader.messages(["/vio/log"])]
     for line in lines:
-        if line.startswith(("started", "the room camera", "tracking lost", "solver restarted", "timing")):
+        if line.startswith(("started", "the room camera", "tracking lost", "solver restarted", "timing",
+                            "loop closure")):
             print(f"  vio: {line}")
     if not room:
         print("accuracy: no /vio/room_pose (the VIO did not start on the board the room camera saw)")
@@ -108,6 +114,11 @@ def main() -> None:
               f"{(room[0].t_ns - head[0][0]) * 1e-9:.1f} s: orientation {angle_deg.mean():.2f} +- {angle_deg.std():.2f} "
               f"deg (goal <= 0.5), position {position_m.mean() * 100:.1f} +- {position_m.std() * 100:.1f} cm (goal <= 3; "
               f"the paper's VINS-Mono 1.4 deg, 8.4 cm)")
+    if room and odometry and anchors:
+        T_room_world = transform_from_pos_quat(anchors[-1].translation_m, anchors[-1].quat_xyzw)
+        position_m, angle_deg = room_errors(odometry, truth, head, T_room_world)
+        print(f"  the odometry alone, without the loop closure's correction: orientation {angle_deg.mean():.2f} +- "
+              f"{angle_deg.std():.2f} deg, position {position_m.mean() * 100:.1f} +- {position_m.std() * 100:.1f} cm")
     mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
     T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
     ate = absolute_trajectory_error([p.t_ns for p in keyframes], [p.translation_m for p in keyframes],

@@ -46,6 +46,7 @@ that keyframe with looser priors and new tracks (``failures``).
 
 from __future__ import annotations
 
+import bisect
 import re
 from collections import deque
 from dataclasses import dataclass
@@ -196,6 +197,7 @@ class VioBackend:
         self._first_rays: dict[int, np.ndarray] = {}  # each track segment's first ray, in the world
         self._cos_min_parallax = float(np.cos(np.radians(settings.min_parallax_deg)))
         self._slots: dict[int, int] = {}  # track id -> its smart factor's index in the solver
+        self._factors: dict[int, object] = {}  # track id -> that smart factor (its triangulated point)
         self._state = None  # (NavState, bias) of the last keyframe
         self._t_covariance = -(1 << 62)  # the last keyframe given its covariances
         self._board_views: dict[int, tuple] = {}  # t_ns -> (T_imu_board Pose3, noise) of views to come
@@ -388,8 +390,8 @@ class VioBackend:
             except RuntimeError:
                 return self._restart(frame, predicted, bias, still, why)
             self.rebuilds.append((int(frame.t_ns), why))
-        for track, slot in zip(added, new_slots[graph.size() - len(added):]):
-            self._slots[track] = slot
+        for (track, factor), slot in zip(added, new_slots[graph.size() - len(added):]):
+            self._slots[track], self._factors[track] = slot, factor
         estimate = self._isam.calculateEstimate()
         pose, velocity, bias = estimate.atPose3(x1), estimate.atVector(v1), estimate.atConstantBias(b1)
         for key_index in range(max(0, k - self._window_keys()), k + 1):
@@ -473,6 +475,7 @@ class VioBackend:
         for _ in range(self.settings.extra_iterations):
             self._isam.update()
         self._slots = {track: slots[slot_of[slot]] for track, slot in self._slots.items() if slot in slot_of}
+        self._factors = {track: self._factors[track] for track in self._slots}
         self._factor_slots = self._isam.getFactors().size()
         return slots[first_new:first_new + graph.size()]
 
@@ -511,6 +514,7 @@ class VioBackend:
         self._tracks.clear()
         self._first_rays.clear()
         self._slots.clear()
+        self._factors.clear()
         self._k += 1
         self._key_times.append(int(frame.t_ns))
         self._anchor(int(frame.t_ns), predicted.pose(), predicted.velocity(), bias, 0.02, 0.2)
@@ -529,6 +533,29 @@ class VioBackend:
                 self._poses[k] = estimate.atPose3(x).matrix()
         return np.asarray(self._key_times, np.int64), np.stack([self._poses[k] for k in range(len(self._key_times))])
 
+    def keyframe_pose(self, t_ns: int) -> np.ndarray | None:
+        """``T_world_imu`` of the keyframe at ``t_ns``, as the solver last estimated it; None if no keyframe
+        was at that time."""
+        k = bisect.bisect_left(self._key_times, int(t_ns))
+        if k == len(self._key_times) or self._key_times[k] != int(t_ns):
+            return None
+        return self._poses.get(k)
+
+    def landmarks(self, track_ids) -> dict[int, np.ndarray]:
+        """The world points (m) of those tracks whose smart factor is in the solver and triangulates now
+        (a valid triangulation at the solver's estimate: not degenerate, behind the camera, too far or
+        an outlier)."""
+        estimate = self._isam.calculateEstimate()
+        points = {}
+        for track in track_ids:
+            factor = self._factors.get(int(track))
+            if factor is None or not all(estimate.exists(key) for key in factor.keys()):
+                continue
+            result = factor.point(estimate)
+            if result.valid():
+                points[int(track)] = np.asarray(result.get(), float)
+        return points
+
     def _budget(self, frame: FeatureFrame) -> list[tuple[int, np.ndarray]]:
         """At most ``max_features`` of the frame's tracks (those with a factor first, then the longer-seen), each
         with its measurement in the factors' space (pixels for a fisheye, else normalised coordinates)."""
@@ -542,7 +569,8 @@ class VioBackend:
 
     def _feature_factors(self, frame: FeatureFrame, k: int, graph, R_world_cam: np.ndarray
                          ) -> tuple[list[int], list[int]]:
-        """Add each grown track's new smart factor to ``graph``; the solver slots they replace, and their ids.
+        """Add each grown track's new smart factor to ``graph``; the solver slots they replace, and their
+        ``(track id, factor)``.
 
         ``R_world_cam`` is the keyframe's predicted camera rotation: it turns the frame's rays into the
         world, where a track's parallax is the angle between its first ray and this one."""
@@ -556,6 +584,7 @@ class VioBackend:
                 # the full segment's factor stays in the solver as it is; the track goes on in a new one
                 # (no observation in both: none counts twice)
                 self._slots.pop(track, None)
+                self._factors.pop(track, None)
                 observations.clear()
             if not observations:
                 self._first_rays[track] = ray_of[track]
@@ -568,7 +597,7 @@ class VioBackend:
             for key_index, point in observations:
                 factor.add(np.asarray(point, float), _keys(key_index)[0])
             graph.add(factor)
-            added.append(track)
+            added.append((track, factor))
             if track in self._slots:
                 replaced.append(self._slots.pop(track))
         return replaced, added

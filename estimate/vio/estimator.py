@@ -62,6 +62,8 @@ __all__ = ["VioEstimator", "read_imu_camera", "imu_camera_from_document", "imu_c
            "normalised_coordinates"]
 
 WORLD_FRAME = "vio_world"
+ODOMETRY_FRAME = "vio_odom"  # the smoother's own world, before the loop closure's correction
+LOOP_LOG_S = 10.0  # a loop closure's log line at most this often (the summary at the end counts them all)
 NO_IMU_S = 2.0  # camera frames this long without an IMU sample: the IMU is missing
 
 
@@ -129,24 +131,28 @@ def normalised_coordinates(uv_px: np.ndarray, calibration: CameraCalibration) ->
 
 @dataclass
 class FrameTiming:
-    """Wall time per camera frame: the front end (undistortion, tracking, board views) and the back end (the
-    pipeline: its start, then the smoother's keyframe updates)."""
+    """Wall time per camera frame: the front end (undistortion, tracking, board views), the back end (the
+    pipeline: its start, then the smoother's keyframe updates) and the loop closure."""
 
     frames: int = 0
     keyframes: int = 0
     front_end_s: float = 0.0
     back_end_s: float = 0.0
+    loop_s: float = 0.0
 
-    def add(self, front_end_s: float, back_end_s: float, *, keyframe: bool) -> None:
+    def add(self, front_end_s: float, back_end_s: float, loop_s: float = 0.0, *, keyframe: bool) -> None:
         self.frames += 1
         self.keyframes += keyframe
         self.front_end_s += front_end_s
         self.back_end_s += back_end_s
+        self.loop_s += loop_s
 
     def summary(self) -> str:
         per_key_ms = 1e3 / max(self.keyframes, 1)
+        loop = f", {self.loop_s * per_key_ms:.1f} ms loop closure" if self.loop_s else ""
         return (f"timing: {self.frames} frames, {self.keyframes} keyframes; per keyframe "
-                f"{self.front_end_s * per_key_ms:.1f} ms front end, {self.back_end_s * per_key_ms:.1f} ms back end")
+                f"{self.front_end_s * per_key_ms:.1f} ms front end, {self.back_end_s * per_key_ms:.1f} ms back end"
+                f"{loop}")
 
 
 ANCHOR_STEP = (1e-3, np.radians(0.01))  # (m, rad): a new /vio/anchor once the anchor moved this much
@@ -173,7 +179,7 @@ class VioEstimator(Estimator):
     def __init__(self, imu_camera: str = "", device: str = "slam", imu_topic: str = "", features_topic: str = "",
                  calibration_topic: str = "", imu: str = "adis16448", factors: str = "normalised",
                  source: str = "features", image_topic: str = "", board: str = "", room_camera: str = "",
-                 room_image_topic: str = "", room_calibration_topic: str = "") -> None:
+                 room_image_topic: str = "", room_calibration_topic: str = "", loop: str = "") -> None:
         from calibrate.boards import parse_board
         from estimate.vio.imu import imu_noise
 
@@ -181,6 +187,12 @@ class VioEstimator(Estimator):
         if source not in ("features", "images"):
             raise ConfigError(f"source {source!r}: 'features' (a tracker's Keypoints) or 'images' (track them here)")
         self.source = source
+        if loop not in ("", "on", "off"):
+            raise ConfigError(f"loop {loop!r}: 'on' or 'off' (by default on with source=images)")
+        if loop == "on" and source != "images":
+            raise ConfigError("loop=on needs source=images: the loop closure describes the camera's images, and "
+                              "feature tracks carry no descriptors")
+        self.loop = source == "images" and loop != "off"
         if factors not in ("normalised", "fisheye_pixels"):
             raise ConfigError(f"factors {factors!r}: 'normalised' or 'fisheye_pixels'")
         self.fisheye_pixels = factors == "fisheye_pixels"
@@ -207,6 +219,10 @@ class VioEstimator(Estimator):
         self._T_room_board: np.ndarray | None = None
         self._T_room_world: np.ndarray | None = None
         self._tracker = None  # the front end, for source=images
+        self._loop = None  # the loop closure (estimate.vio.loop), for source=images
+        self._loop_restarts = 0  # the pipeline's restarts the loop closure was made after
+        self._T_world_odom = np.eye(4)  # its correction, as last published on /vio/loop
+        self._loop_logged_ns = -(1 << 62)
         self._calibration: CameraCalibration | None = None
         self._pipeline: VioPipeline | None = None
         self._reported = (0, 0)  # pipeline events and solver failures already logged
@@ -240,6 +256,7 @@ class VioEstimator(Estimator):
                     from estimate.vio.frontend import FeatureTracker
 
                     self._tracker = FeatureTracker(record)
+                self._new_loop_closure()
             return []
         if self._pipeline is None:
             if msg.topic in (self.features_topic, self.image_topic) and msg.topic != self.imu_topic:
@@ -252,7 +269,7 @@ class VioEstimator(Estimator):
             if not self._pipeline.started or msg.log_time_ns <= self._last_keyframe_ns:
                 return []
             T, _ = self._pipeline.backend.predict_at(msg.log_time_ns)
-            return [("/vio/imu_pose", self._transform(msg.log_time_ns, T))]
+            return [("/vio/imu_pose", self._transform(msg.log_time_ns, self._T_world_odom @ T))]
         t_ns = msg.log_time_ns + int(round(self.t_offset_s * 1e9))  # the frame on the IMU's time line
         began = time.perf_counter()
         if msg.topic == self.image_topic and isinstance(record, Image) and self._pipeline.wants_board_views \
@@ -272,13 +289,20 @@ class VioEstimator(Estimator):
         self._check_imu(frame.t_ns)
         tracked = time.perf_counter()
         state = self._pipeline.add_frame(frame)
-        self.timing.add(tracked - began, time.perf_counter() - tracked, keyframe=state is not None)
-        return self._log_lines() + ([] if state is None else self._pose_outputs(state))
+        estimated = time.perf_counter()
+        out = self._log_lines()
+        if state is not None and self.loop:
+            out += self._close_loops(frame, grey)
+        self.timing.add(tracked - began, estimated - tracked, time.perf_counter() - estimated,
+                        keyframe=state is not None)
+        return out + ([] if state is None else self._pose_outputs(state))
 
     def finish(self) -> list[Output]:
         if not self.timing.frames:
             return []
         out = [("/vio/log", LogLine(self._last_keyframe_ns, LogLevel.INFO, self.timing.summary(), name="vio"))]
+        if self._loop is not None:
+            out.append(("/vio/log", LogLine(self._last_keyframe_ns, LogLevel.INFO, self._loop_summary(), name="vio")))
         why = self._unanchored_reason()
         if why:
             out.append(("/vio/log", LogLine(self._last_keyframe_ns, LogLevel.WARNING, why, name="vio")))
@@ -310,9 +334,58 @@ class VioEstimator(Estimator):
 
     def _pose_outputs(self, state) -> list[Output]:
         self._last_keyframe_ns = state.t_ns
-        pose = self._transform(state.t_ns, state.T_world_imu)
+        T_world_imu = self._T_world_odom @ state.T_world_imu
+        pose = self._transform(state.t_ns, T_world_imu)
         out = [("/vio/pose", pose), ("/tf", pose), ("/vio/state", self._nav_state(state, pose))]
-        return out + self._room_outputs(state)
+        if self._loop is not None:
+            out.append(("/vio/odometry", _frame_transform(state.t_ns, ODOMETRY_FRAME, self.imu_frame,
+                                                          state.T_world_imu)))
+        return out + self._room_outputs(state, T_world_imu)
+
+    # --- the loop closure (estimate.vio.loop) -------------------------------------------------------
+
+    def _new_loop_closure(self) -> None:
+        from estimate.vio.loop import LoopClosure
+
+        if self.loop and self._calibration is not None:
+            self._loop = LoopClosure(self.T_imu_cam, self._calibration, field_mask=self._tracker.field_mask)
+            self._loop_restarts = self._pipeline.restarts
+            self._T_world_odom = np.eye(4)
+
+    def _close_loops(self, frame: FeatureFrame, grey: np.ndarray) -> list[Output]:
+        """The keyframe to the loop closure; ``/vio/loop`` (``T_vio_world_vio_odom``, also on ``/tf``) when
+        a loop moved the correction, and a log line on the first loop and then at most every
+        ``LOOP_LOG_S``."""
+        if self._pipeline.restarts != self._loop_restarts:
+            self._new_loop_closure()  # a new world after lost tracking: the old places are not in it
+        loop = self._loop.add_keyframe(frame, grey, self._pipeline.backend)
+        if loop is None:
+            return []
+        self._T_world_odom = self._loop.correction
+        correction = _frame_transform(frame.t_ns, WORLD_FRAME, ODOMETRY_FRAME, self._T_world_odom)
+        out = [("/vio/loop", correction), ("/tf", correction)]
+        if (loop.t_ns - self._loop_logged_ns) * 1e-9 >= LOOP_LOG_S:
+            self._loop_logged_ns = loop.t_ns
+            first = "loop closed" if len(self._loop.loops) == 1 else f"loop {len(self._loop.loops)} closed"
+            out.append(("/vio/log", LogLine(loop.t_ns, LogLevel.INFO, (
+                f"{first}: the keyframe at {self._session_s(loop.t_ns):.1f} s recognised the one at "
+                f"{self._session_s(loop.t_old_ns):.1f} s ({loop.inliers} of {loop.matches} matches fit); the "
+                f"correction moved it {loop.shift_m * 100:.1f} cm, {loop.shift_deg:.2f} deg"), name="vio")))
+        return out
+
+    def _loop_summary(self) -> str:
+        loops, nodes = len(self._loop.loops), len(self._loop.graph)
+        if not loops:
+            return (f"loop closure: no loop closed over {nodes} keyframes of the database (the camera never came "
+                    f"back to a place it saw at least {self._loop.settings.min_age_s:g} s before, or never "
+                    f"recognised it)")
+        T = self._T_world_odom
+        yaw_deg = np.degrees(np.arctan2(T[1, 0], T[0, 0]))
+        return (f"loop closure: {loops} loops closed over {nodes} keyframes of the database; the last correction "
+                f"{np.linalg.norm(T[:3, 3]) * 100:.1f} cm, {yaw_deg:.2f} deg of yaw")
+
+    def _session_s(self, t_ns: int) -> float:
+        return (t_ns - self._first_frame_ns) * 1e-9
 
     # --- the room anchor (estimate.vio.anchor) ------------------------------------------------------
 
@@ -336,7 +409,7 @@ class VioEstimator(Estimator):
                                      f"RMS): the estimate is anchored to the room once the VIO starts on it",
                                      name="vio"))]
 
-    def _room_outputs(self, state) -> list[Output]:
+    def _room_outputs(self, state, T_world_imu: np.ndarray) -> list[Output]:
         """``/vio/room_pose`` (``T_<room>_<imu>``) once the VIO started on the board the room camera saw, through
         the back end's latest estimate of the board; the anchor ``T_<room>_vio_world`` on ``/vio/anchor``
         and ``/tf`` with the first, and again whenever it moved by ``ANCHOR_STEP``'s millimetre or
@@ -355,15 +428,20 @@ class VioEstimator(Estimator):
             anchor = _frame_transform(state.t_ns, room, WORLD_FRAME, T_room_world)
             out += [("/vio/anchor", anchor), ("/tf", anchor)]
         return out + [("/vio/room_pose", _frame_transform(state.t_ns, room, self.imu_frame,
-                                                          T_room_world @ state.T_world_imu))]
+                                                          T_room_world @ T_world_imu))]
 
     def _nav_state(self, state, pose: FrameTransform) -> NavState:
+        """The keyframe's state in the corrected world: the loop correction turns its world velocity (and that
+        velocity's covariance); the pose's covariance is in the IMU frame, which the correction does not turn."""
         def flat(covariance):
             return () if covariance is None else covariance.ravel()
 
+        R = self._T_world_odom[:3, :3]
+        velocity_covariance = None if state.velocity_covariance is None else R @ state.velocity_covariance @ R.T
         return NavState(state.t_ns, WORLD_FRAME, self.imu_frame, pose.translation_m, pose.quat_xyzw,
-                        tuple(state.velocity_world_m_s), tuple(state.gyro_bias_rad_s), tuple(state.accel_bias_m_s2),
-                        flat(state.pose_covariance), flat(state.velocity_covariance), flat(state.bias_covariance))
+                        tuple(R @ state.velocity_world_m_s), tuple(state.gyro_bias_rad_s),
+                        tuple(state.accel_bias_m_s2), flat(state.pose_covariance), flat(velocity_covariance),
+                        flat(state.bias_covariance))
 
     def _transform(self, t_ns: int, T_world_imu: np.ndarray) -> FrameTransform:
         return _frame_transform(t_ns, WORLD_FRAME, self.imu_frame, T_world_imu)

@@ -16,11 +16,25 @@ Versatile Monocular Visual-Inertial State Estimator", IEEE T-RO 34(4), 2018, Sec
 2. **forward-backward check** -- each track is followed back into the last image and dropped when
    the round trip misses its start by more than ``fb_max_px`` (Kalal et al. 2010's
    forward-backward error; VINS-Fusion's ``FLOW_BACK`` uses 0.5 px);
-3. **border and field of view** -- tracks within ``border_px`` of the image edge are dropped (VINS-Mono's
+3. **corner refinement** -- KLT aligns a translated window, so a track slides off its corner as the
+   patch around it turns and shears across a fisheye image: on 20 s of the simulated room's
+   images its tracks ended a median 2.1 px (p90 5.9 px) from the corner they began on. So each
+   tracked point moves ``refine_gain`` of the way to the corner ``cv2.cornerSubPix`` (Foerstner's
+   estimator) finds in its ``2 refine_window_px + 1`` neighbourhood, when that lies within
+   ``max_refine_shift_px``; each new detection moves all the way (``goodFeaturesToTrack`` gives
+   whole pixels, a pixel or so inside the corner). The partial step is a low-pass filter: a full
+   one holds the drift as well but puts the refinement's own noise (0.2-0.3 px on these
+   unsmoothed renders) into every frame, where frame-to-frame KLT is good to 0.08 px, and the
+   epipolar RANSAC then drops a tenth of the tracks a frame. On the 12-frame sequence of the
+   front end's tests, 0.3 keeps KLT's 0.1 px frame to frame and 97 % of tracks a frame; on the
+   2-minute simulated session the VIO's mean error in the room fell from 1.06 deg / 6.5 cm to
+   0.23 deg / 1.9 cm (full steps: 0.32 deg / 4.7 cm). ``refine_window_px = 0`` turns it off
+   (VINS-Mono has none);
+4. **border and field of view** -- tracks within ``border_px`` of the image edge are dropped (VINS-Mono's
    ``inBorder``), and so are rays more than ``max_ray_angle_deg`` off the optical axis: a fisheye's
    normalised coordinates grow as ``tan(theta)`` and blow up towards 90 deg (VINS-Mono masks a
    fisheye's rim for the same reason);
-4. **RANSAC** -- outliers between consecutive frames are rejected with an epipolar RANSAC on the
+5. **RANSAC** -- outliers between consecutive frames are rejected with an epipolar RANSAC on the
    undistorted normalised coordinates (VINS-Mono's ``rejectWithF``: a fundamental matrix on a
    virtual pinhole at 1 px; here ``cv2.findEssentialMat`` with focal 1 and the threshold
    ``ransac_px / focal_px``, the calibration being known). OpenCV's ``USAC_ACCURATE`` flavour of
@@ -28,10 +42,10 @@ Versatile Monocular Visual-Inertial State Estimator", IEEE T-RO 34(4), 2018, Sec
    keeps a five-point sample's noisy model, and on the simulated fisheye it dropped 2-7 % of
    clean tracks per frame, all 50-75 deg off the axis where the normalised plane stretches
    (true epipolar errors below 0.2 px); the refit drops about 1 %;
-5. **thinning** -- the surviving tracks, longest tracked first, each claim a disc of
+6. **thinning** -- the surviving tracks, longest tracked first, each claim a disc of
    ``min_distance_px`` in a mask; a track within a disc already claimed is dropped (VINS-Mono's
    ``setMask``, which sorts by track count so that long tracks win);
-6. **detection** -- ``cv2.goodFeaturesToTrack`` (Shi-Tomasi, ``quality_level``, ``min_distance_px``)
+7. **detection** -- ``cv2.goodFeaturesToTrack`` (Shi-Tomasi, ``quality_level``, ``min_distance_px``)
    tops the tracks up to ``max_features`` on the area the mask leaves free, each new corner a new id.
 
 Keyframes follow VINS-Mono's parallax rule (``FeatureManager::addFeatureCheckParallax``): a frame is
@@ -61,6 +75,7 @@ __all__ = [
     "undistort_points",
     "ray_angles_deg",
     "track_forward_backward",
+    "refine_corners",
     "epipolar_inliers",
 ]
 
@@ -70,6 +85,7 @@ CAMERA_MODELS = ("plumb_bob", "kannala_brandt")
 #: VINS-Mono's ``rejectWithF`` needs 8 points (the fundamental matrix's linear solution); fewer are kept.
 _MIN_RANSAC_POINTS = 8
 _RANSAC_CONFIDENCE = 0.99  # VINS-Mono's
+
 
 
 @dataclass(frozen=True)
@@ -85,6 +101,9 @@ class FrontendSettings:
     ransac_px: float = 1.0  # F_THRESHOLD, the epipolar RANSAC's threshold in pixels at the focal length
     max_ray_angle_deg: float = 75.0  # rays further off the axis are neither tracked nor output
     border_px: int = 2
+    refine_window_px: int = 5  # cornerSubPix's half window; 0: no refinement
+    max_refine_shift_px: float = 1.5  # a refinement that moves a tracked point further is not taken
+    refine_gain: float = 0.3  # the share of a refinement a tracked point moves by (detections: all of it)
     min_keyframe_parallax_px: float = 10.0  # MIN_PARALLAX
     max_frames_between_keyframes: int = 4
 
@@ -93,7 +112,9 @@ class FrontendSettings:
             _check_int(name, getattr(self, name), minimum=1)
         _check_int("klt_levels", self.klt_levels, minimum=0)
         _check_int("border_px", self.border_px, minimum=0)
-        for name in ("quality_level", "fb_max_px", "ransac_px", "min_keyframe_parallax_px"):
+        _check_int("refine_window_px", self.refine_window_px, minimum=0)
+        for name in ("quality_level", "fb_max_px", "ransac_px", "min_keyframe_parallax_px", "max_refine_shift_px",
+                     "refine_gain"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < np.inf):
                 raise ConfigError(f"FrontendSettings.{name} must be a finite number > 0, got {value!r}")
@@ -120,7 +141,7 @@ class TrackedFrame:
 
     def as_feature_frame(self) -> FeatureFrame:
         """What the VIO back end eats (on the camera's clock: the caller applies the time offset)."""
-        return FeatureFrame(self.t_ns, self.ids, self.xy_norm)
+        return FeatureFrame(self.t_ns, self.ids, self.xy_norm, self.uv_px)
 
     def as_keypoints(self, frame_id: str) -> Keypoints:
         """The ``Keypoints`` record of the tracks, in pixels, stamped ``t_ns`` on both clocks."""
@@ -191,6 +212,30 @@ def track_forward_backward(previous: np.ndarray, image: np.ndarray, uv_px: np.nd
     ok = (ok_forward.ravel() == 1) & (ok_backward.ravel() == 1) & (round_trip <= fb_max_px)
     uv = forward.reshape(-1, 2).astype(np.float64)
     return uv, ok & np.isfinite(uv).all(axis=1)
+
+
+def refine_corners(image: np.ndarray, uv_px: np.ndarray, *, window_px: int = 3, max_shift_px: float = 1.5,
+                   gain: float = 1.0) -> np.ndarray:
+    """``uv_px`` (N, 2) each moved to the corner ``cv2.cornerSubPix`` finds in its ``2 window_px + 1``
+    neighbourhood, where that is within ``max_shift_px`` (module docstring, step 3); points too near
+    the edge for the window stay where they are."""
+    uv = np.array(uv_px, np.float64).reshape(-1, 2)
+    if window_px == 0 or len(uv) == 0:
+        return uv
+    h, w = image.shape[:2]
+    margin = window_px + 2
+    inside = ((uv[:, 0] >= margin) & (uv[:, 1] >= margin) & (uv[:, 0] < w - margin - 1) & (uv[:, 1] < h - margin - 1)
+              & np.isfinite(uv).all(axis=1))
+    if not inside.any():
+        return uv
+    start = uv[inside].astype(np.float32).reshape(-1, 1, 2)
+    refined = cv2.cornerSubPix(image, start.copy(), (window_px, window_px), (-1, -1),
+                               (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 20, 0.01)).reshape(-1, 2)
+    near = np.linalg.norm(refined - start.reshape(-1, 2), axis=1) <= max_shift_px
+    moved = uv[inside]
+    moved[near] += gain * (refined[near] - moved[near])
+    uv[inside] = moved
+    return uv
 
 
 def epipolar_inliers(xy0: np.ndarray, xy1: np.ndarray, threshold: float) -> np.ndarray:
@@ -284,7 +329,7 @@ class FeatureTracker:
         ids, uv, xy, lengths = self._follow(image)
         keep, mask = _thin(uv, lengths, self._field, self.settings.min_distance_px)
         ids, uv, xy, lengths = ids[keep], uv[keep], xy[keep], lengths[keep]
-        new_uv = self._detect(image, mask, self.settings.max_features - len(ids))
+        new_uv = self._detect(image, mask, self.settings.max_features - len(ids), uv)
         new_ids = np.arange(self._next_id, self._next_id + len(new_uv), dtype=np.int64)
         self._next_id += len(new_uv)
         ids, uv = np.concatenate([ids, new_ids]), np.concatenate([uv, new_uv])
@@ -322,13 +367,15 @@ class FeatureTracker:
 
     def _follow(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(ids, uv, xy_norm, track_lengths)`` of the last frame's tracks that survive into ``image``:
-        KLT forward and back, the border, the ray angle, then the epipolar RANSAC."""
+        KLT forward and back, the corner refinement, the border, the ray angle, then the epipolar RANSAC."""
         last = self._last
         if last is None or len(last.ids) == 0:
             return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64)
         s, cal = self.settings, self.calibration
         uv, ok = track_forward_backward(self._image, image, last.uv_px, window_px=s.klt_window_px,
                                         levels=s.klt_levels, fb_max_px=s.fb_max_px)
+        uv[ok] = refine_corners(image, uv[ok], window_px=s.refine_window_px, max_shift_px=s.max_refine_shift_px,
+                                gain=s.refine_gain)
         ok &= _inside(uv, cal.width, cal.height, s.border_px)
         xy = np.zeros_like(uv)
         xy[ok] = undistort_points(uv[ok], cal)
@@ -336,14 +383,27 @@ class FeatureTracker:
         ok[ok] = epipolar_inliers(last.xy_norm[ok], xy[ok], s.ransac_px / self.focal_px)
         return last.ids[ok], uv[ok], xy[ok], last.track_lengths[ok] + 1
 
-    def _detect(self, image: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray:
-        """Up to ``n`` new Shi-Tomasi corners (N, 2) where ``mask`` is free."""
+    def _detect(self, image: np.ndarray, mask: np.ndarray, n: int, tracked_uv: np.ndarray) -> np.ndarray:
+        """Up to ``n`` new Shi-Tomasi corners (N, 2) where ``mask`` is free, refined to sub-pixel; a corner
+        the refinement moved within ``min_distance_px`` of a track or of a stronger new corner is left
+        out (the next frame's thinning would drop it)."""
         if n <= 0:
             return np.zeros((0, 2))
         s = self.settings
         corners = cv2.goodFeaturesToTrack(image, maxCorners=n, qualityLevel=s.quality_level,
                                           minDistance=s.min_distance_px, mask=mask)
-        return np.zeros((0, 2)) if corners is None else corners.reshape(-1, 2).astype(np.float64)
+        if corners is None:
+            return np.zeros((0, 2))
+        refined = refine_corners(image, corners.reshape(-1, 2), window_px=s.refine_window_px,
+                                 max_shift_px=s.max_refine_shift_px)
+        taken, keep = list(tracked_uv), np.zeros(len(refined), bool)
+        for i, uv in enumerate(refined):  # strongest first, as goodFeaturesToTrack orders them
+            u, v = (int(c) for c in np.round(uv))
+            if self._field[v, u] == 255 and not (taken and np.any(np.linalg.norm(np.asarray(taken) - uv, axis=1)
+                                                                 < s.min_distance_px)):
+                keep[i] = True
+                taken.append(uv)
+        return refined[keep]
 
     def _keyframe_rule(self, ids: np.ndarray, uv: np.ndarray) -> tuple[bool, float]:
         """``(is_keyframe, parallax_px)`` by VINS-Mono's rule (module docstring)."""

@@ -203,3 +203,44 @@ def test_a_room_anchor_that_never_came_is_said_at_the_end(tmp_path):
         assert "/vio/room_pose" not in reader.topics
     assert warnings[-1] == ("no room anchor: the board chessboard:5x3:0.15 was not found whole in any /kinect/color "
                             "image (it must stand where the room camera sees every inner corner during the start)")
+
+
+@pytest.mark.slow
+def test_loop_closure_on_the_fisheye_images_in_the_room(tmp_path):
+    """``source=images`` with the board and the room camera: the loop closure (on by default with images)
+    recognises places the subject comes back to, and its corrected poses are no worse in the room than the
+    odometry's own (``/vio/odometry``, through the same anchor)."""
+    import json
+
+    from acquire.frames import transform_from_pos_quat
+
+    log, calibration, _ = simulated_session(tmp_path, "slam3d_images", 40.0)
+    with LogReader(log) as reader:
+        truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
+        head = [(msg.log_time_ns, transform_from_pos_quat(msg.record.translation_m, msg.record.quat_xyzw))
+                for msg in reader.messages(["/gt/head"])]
+    out = tmp_path / "vio.mcap"
+    _, lines = replay_vio(log, calibration, out, "vio.source=images", f"vio.board={truth['anchor_board']['board']}",
+                          "vio.room_camera=kinect")
+    with LogReader(out) as reader:
+        room = [msg.record for msg in reader.messages(["/vio/room_pose"])]
+        odometry = [msg.record for msg in reader.messages(["/vio/odometry"])]
+        loops = [msg.record for msg in reader.messages(["/vio/loop"])]
+        anchor = [msg.record for msg in reader.messages(["/vio/anchor"])][-1]
+    assert any(line.startswith("loop closed: the keyframe at") for line in lines)
+    assert any(line.startswith("loop closure: ") and "loops closed over" in line for line in lines)
+    assert loops and {(x.parent_frame_id, x.child_frame_id) for x in loops} == {("vio_world", "vio_odom")}
+    assert [p.t_ns for p in odometry] == [p.t_ns for p in room] and odometry[0].parent_frame_id == "vio_odom"
+    mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
+    T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
+    T_kinect_world = np.linalg.inv(np.array(truth["T_world_kinect"]))
+    reference = ([t for t, _ in head], [T_kinect_world @ T @ T_head_imu for _, T in head])
+    T_room_world = transform_from_pos_quat(anchor.translation_m, anchor.quat_xyzw)
+    corrected = pose_errors([p.t_ns for p in room], [transform_from_pos_quat(p.translation_m, p.quat_xyzw)
+                                                     for p in room], *reference)
+    raw = pose_errors([p.t_ns for p in odometry], [T_room_world @ transform_from_pos_quat(p.translation_m, p.quat_xyzw)
+                                                   for p in odometry], *reference)
+    print(f"slam3d images in the room, 40 s, {len(loops)} loops: corrected {np.mean(corrected[1]):.2f} deg, "
+          f"{np.mean(corrected[0]) * 100:.1f} cm; odometry {np.mean(raw[1]):.2f} deg, {np.mean(raw[0]) * 100:.1f} cm")
+    assert np.mean(corrected[1]) < 0.5 and np.mean(corrected[0]) < 0.03  # the issue's goal, over 2 minutes
+    assert np.mean(corrected[0]) < np.mean(raw[0]) + 0.003

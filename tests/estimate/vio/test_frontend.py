@@ -308,6 +308,7 @@ def test_outputs_convert_to_the_vio_inputs(tracked):
     features = frame.as_feature_frame()
     assert isinstance(features, FeatureFrame) and features.t_ns == 3 * FRAME_NS
     assert features.ids.dtype == np.int64 and np.array_equal(features.xy_norm, frame.xy_norm)
+    assert np.array_equal(features.uv_px, frame.uv_px)  # (the loop closure describes them)
     keypoints = frame.as_keypoints("slam_cam")
     assert isinstance(keypoints, Keypoints)
     assert (keypoints.t_ns, keypoints.ts_device_ns, keypoints.frame_id) == (frame.t_ns, frame.t_ns, "slam_cam")
