@@ -40,8 +40,11 @@ twice). A factor that is replaced therefore never touches a marginalised keyfram
 still fails an update (an "indeterminate" system: on the simulated head it comes while the head
 barely moves, near the newest keyframes, with plain ISAM2 as well), the same factors go into a
 new solver at the old one's linearisation point, whose fresh elimination usually takes them
-(``rebuilds``); only when that fails too does a new solver start from the IMU's prediction for
-that keyframe with looser priors and new tracks (``failures``).
+(``rebuilds``); when Cholesky fails that too, a QR elimination (GTSAM's ``ISAM2Params``
+factorization, slower and more robust to an ill-conditioned system) is tried, which runs for a
+window before the factors go back to a Cholesky solver; only when QR fails as well does a new
+solver start from the IMU's prediction for that keyframe with looser priors and new tracks
+(``failures``).
 """
 
 from __future__ import annotations
@@ -202,15 +205,17 @@ class VioBackend:
         self._t_covariance = -(1 << 62)  # the last keyframe given its covariances
         self._board_views: dict[int, tuple] = {}  # t_ns -> (T_imu_board Pose3, noise) of views to come
         self._board_in_solver = False  # the board's pose B is a variable of the solver
+        self._qr_until_ns = 0  # after a QR rebuild: when the factors go back to a Cholesky solver
         self.T_world_board: np.ndarray | None = None  # the board's latest estimate (kept after a restart)
 
     # --- the start -------------------------------------------------------------------------
 
-    def _new_solver(self):
+    def _new_solver(self, factorization: str = "CHOLESKY"):
         gtsam, s = self._gtsam, self.settings
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(s.relinearize_threshold)
         params.relinearizeSkip = 1
+        params.setFactorization(factorization)
         if s.window_s is None:
             return gtsam.ISAM2(params)
         return gtsam.IncrementalFixedLagSmoother(s.window_s, params)
@@ -380,15 +385,24 @@ class VioBackend:
             self._add_board_view(graph, k, frame.t_ns)
             times[_board_key()] = frame.t_ns  # renewed: the window never marginalises the board
         try:
-            new_slots = self._solve(graph, values, replaced, times)
+            if self._qr_until_ns and frame.t_ns >= self._qr_until_ns:
+                new_slots = self._back_to_cholesky(graph, values, replaced, times)
+            else:
+                new_slots = self._solve(graph, values, replaced, times)
         except RuntimeError as exc:  # GTSAM's IndeterminantLinearSystemException, among others
             why = _first_sentence(str(exc))
             if s.window_s is None:
                 return self._restart(frame, predicted, bias, still, why)
             try:
                 new_slots = self._rebuild(graph, values, replaced, times)
+                self._qr_until_ns = 0
             except RuntimeError:
-                return self._restart(frame, predicted, bias, still, why)
+                try:  # QR where Cholesky fails: slower, but it takes a system Cholesky calls indeterminate
+                    new_slots = self._rebuild(graph, values, replaced, times, "QR")
+                except RuntimeError:
+                    return self._restart(frame, predicted, bias, still, why)
+                self._qr_until_ns = frame.t_ns + int(s.window_s * 1e9)
+                why += " (solved by QR)"
             self.rebuilds.append((int(frame.t_ns), why))
         for (track, factor), slot in zip(added, new_slots[graph.size() - len(added):]):
             self._slots[track], self._factors[track] = slot, factor
@@ -444,9 +458,22 @@ class VioBackend:
             self._factor_slots = self._isam.getFactors().size()
         return slots
 
-    def _rebuild(self, graph, values, replaced: list[int], times: dict[int, int]) -> list[int]:
+    def _back_to_cholesky(self, graph, values, replaced: list[int], times: dict[int, int]) -> list[int]:
+        """A window after a QR rebuild, its factors back in a Cholesky solver (a QR one costs more); the
+        QR solver goes on for another window if Cholesky still fails."""
+        try:
+            slots = self._rebuild(graph, values, replaced, times)
+            self._qr_until_ns = 0
+        except RuntimeError:
+            slots = self._rebuild(graph, values, replaced, times, "QR")
+            self._qr_until_ns += int(self.settings.window_s * 1e9)
+        return slots
+
+    def _rebuild(self, graph, values, replaced: list[int], times: dict[int, int],
+                 factorization: str = "CHOLESKY") -> list[int]:
         """After a failed update: a new smoother from the old one's factors (its marginals included) at
-        its linearisation point, with this keyframe's factors; the slots of ``graph``'s factors.
+        its linearisation point, with this keyframe's factors, eliminated by ``factorization``
+        (``CHOLESKY`` or ``QR``); the slots of ``graph``'s factors. The old solver stays if this fails.
 
         An incremental update can call a system indeterminate that a fresh elimination (a new
         ordering of the same factors) solves: on the simulated head-mounted rig ten updates of eleven
@@ -468,12 +495,13 @@ class VioBackend:
             if point.exists(key):
                 point.erase(key)
         point.insert(values)
-        self._isam = self._new_solver()
+        solver = self._new_solver(factorization)
         stamps.update({key: t * 1e-9 for key, t in times.items()})
-        self._isam.update(kept, point, stamps)
-        slots = list(self._isam.getISAM2Result().getNewFactorsIndices())
+        solver.update(kept, point, stamps)
+        slots = list(solver.getISAM2Result().getNewFactorsIndices())
         for _ in range(self.settings.extra_iterations):
-            self._isam.update()
+            solver.update()
+        self._isam = solver
         self._slots = {track: slots[slot_of[slot]] for track, slot in self._slots.items() if slot in slot_of}
         self._factors = {track: self._factors[track] for track in self._slots}
         self._factor_slots = self._isam.getFactors().size()
@@ -509,7 +537,7 @@ class VioBackend:
         the failure is kept in :attr:`failures` for the estimate's log.
         """
         self.failures.append((int(frame.t_ns), why))
-        self._isam = self._new_solver()
+        self._isam, self._qr_until_ns = self._new_solver(), 0
         self._board_in_solver, self._board_views = False, {}  # the board stays where it was last estimated
         self._tracks.clear()
         self._first_rays.clear()

@@ -155,3 +155,43 @@ def test_a_wrong_calibration_after_a_still_start_is_an_error_too(inputs):
     feed(inputs, right)
     checked = [what for _, what in right.events if what.startswith("calibration checked")]
     assert right.start_kind == "still" and len(checked) == 1
+
+
+def test_an_update_cholesky_cannot_take_is_solved_by_qr(inputs):
+    """GTSAM calls one keyframe's system indeterminate, and a fresh Cholesky elimination too: the back end
+    rebuilds its solver with QR (no restart, nothing lost), and a window later goes back to Cholesky."""
+    start = static_start(inputs.t_imu_ns, inputs.gyro_rad_s, inputs.accel_m_s2)
+
+    def run(fail_at_ns: int | None):
+        backend = VioBackend(inputs.T_imu_cam, inputs.focal_px)
+        backend.start(start.t_ns, start.R_world_imu, start.gyro_bias_rad_s)
+        solve, rebuild, factorizations = backend._solve, backend._rebuild, []
+
+        def failing_solve(graph, values, replaced, times):
+            if max(times.values()) == fail_at_ns:
+                raise RuntimeError("Indeterminant linear system detected while working near variable x.")
+            return solve(graph, values, replaced, times)
+
+        def failing_rebuild(graph, values, replaced, times, factorization="CHOLESKY"):
+            factorizations.append((max(times.values()), factorization))
+            if factorization == "CHOLESKY" and max(times.values()) == fail_at_ns:
+                raise RuntimeError("Indeterminant linear system detected while working near variable x.")
+            return rebuild(graph, values, replaced, times, factorization)
+
+        backend._solve, backend._rebuild = failing_solve, failing_rebuild
+        states = feed(inputs, backend, after_ns=start.t_ns, from_frame=0)
+        return backend, states, factorizations
+
+    clean, clean_states, _ = run(None)
+    fail_at_ns = clean_states[300].t_ns  # in flight, 10 s after the start
+    backend, states, factorizations = run(fail_at_ns)
+    assert not backend.failures and backend.rebuilds[0] == (fail_at_ns, "Indeterminant linear system detected while "
+                                                                         "working near variable x (solved by QR)")
+    assert factorizations[:2] == [(fail_at_ns, "CHOLESKY"), (fail_at_ns, "QR")]
+    # back to Cholesky within a window (or sooner, should the QR solver fail an update of its own)
+    back = [t for t, f in factorizations if f == "CHOLESKY" and t > fail_at_ns]
+    assert back and back[0] <= fail_at_ns + int(backend.settings.window_s * 1e9) + 100_000_000
+    assert backend._qr_until_ns == 0
+    gap_m = [np.linalg.norm(a.T_world_imu[:3, 3] - b.T_world_imu[:3, 3]) for a, b in zip(states, clean_states)]
+    print(f"QR instead of Cholesky at one keyframe: {max(gap_m) * 100:.2f} cm from the clean run at most")
+    assert len(states) == len(clean_states) and max(gap_m) < 0.01
