@@ -200,6 +200,7 @@ class VioBackend:
         self._first_rays: dict[int, np.ndarray] = {}  # each track segment's first ray, in the world
         self._cos_min_parallax = float(np.cos(np.radians(settings.min_parallax_deg)))
         self._slots: dict[int, int] = {}  # track id -> its smart factor's index in the solver
+        self._pose_keys: dict[int, int] = {}  # keyframe index -> its pose's key
         self._factors: dict[int, object] = {}  # track id -> that smart factor (its triangulated point)
         self._state = None  # (NavState, bias) of the last keyframe
         self._t_covariance = -(1 << 62)  # the last keyframe given its covariances
@@ -561,6 +562,13 @@ class VioBackend:
                 self._poses[k] = estimate.atPose3(x).matrix()
         return np.asarray(self._key_times, np.int64), np.stack([self._poses[k] for k in range(len(self._key_times))])
 
+    def _pose_key(self, k: int) -> int:
+        """``x_k``'s key, cached (a track's factor is made again with all its keys at every keyframe)."""
+        key = self._pose_keys.get(k)
+        if key is None:
+            key = self._pose_keys[k] = _keys(k)[0]
+        return key
+
     def keyframe_pose(self, t_ns: int) -> np.ndarray | None:
         """``T_world_imu`` of the keyframe at ``t_ns``, as the solver last estimated it; None if no keyframe
         was at that time."""
@@ -623,7 +631,7 @@ class VioBackend:
                 continue  # rays nearly parallel: its triangulation would be noise, pulling the poses
             factor = self._factor(self._pixel_noise, self._K, self._T_imu_cam, self._smart_params)
             for key_index, point in observations:
-                factor.add(np.asarray(point, float), _keys(key_index)[0])
+                factor.add(point, self._pose_key(key_index))
             graph.add(factor)
             added.append((track, factor))
             if track in self._slots:

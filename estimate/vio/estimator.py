@@ -24,6 +24,14 @@ log's only imu-camera calibration. Rates do not observe the lever arm, so its
 translation is what the file holds (zero from the procedure, or the rig's mounting drawing written
 into it).
 
+``loop`` (``on`` or ``off``; on by default with ``source=images``, which it needs: feature tracks carry no
+descriptors) runs the loop closure (:mod:`estimate.vio.loop`): ``/vio/pose``, ``/vio/imu_pose``,
+``/vio/room_pose`` and ``/vio/state`` are then corrected by it, ``/vio/odometry`` keeps the
+smoother's own poses (``T_vio_odom_<imu>``) and ``/vio/loop`` the correction (``T_vio_world_vio_odom``,
+also on ``/tf``) whenever a loop moved it. ``keyframe_gap_s`` is the shortest time between
+keyframes (by default 0.07 s with images, every third frame of a 30 Hz camera, so the front end
+and the back end together stay within real time; 0.045 s with features).
+
 ``board`` (e.g. ``chessboard:9x6:0.12``) names the board the camera sees at the session's start
 (the SLAM 3D gaze protocol): its views (``image_topic``, ``/slam/image``, before the start) start
 the VIO with the board's metric scale. ``room_camera`` names the static camera that sees the
@@ -56,7 +64,7 @@ from acquire.messages import (CameraCalibration, FrameTransform, Image, ImuSampl
                               NavState)
 from acquire.replay import Estimator, Output
 from estimate.vio.inputs import FeatureFrame
-from estimate.vio.pipeline import VioPipeline
+from estimate.vio.pipeline import PipelineSettings, VioPipeline
 
 __all__ = ["VioEstimator", "read_imu_camera", "imu_camera_from_document", "imu_camera_from_log",
            "normalised_coordinates"]
@@ -155,6 +163,31 @@ class FrameTiming:
                 f"{loop}")
 
 
+# keyframes at most this often from the images (source=images): the front end's ~9 ms a 30 Hz frame leave
+# the back end too little for every other frame (15 Hz, 42 ms a keyframe: 1.0x real time on the
+# simulated 2-minute session), so every third (10 Hz, 21 ms: 1.7x; 0.35 deg / 2.1 cm in the room on
+# seed 0 against 0.17 / 1.9 at 15 Hz, 0.09 / 1.3 against 0.19 / 2.5 on seed 1). A tracker's features
+# (EuRoC's at 20 Hz, cheap) keep PipelineSettings' 0.045 s: every frame (10 Hz there: 0.039 m RMS ATE
+# against 0.018).
+IMAGES_KEYFRAME_GAP_S = 0.07
+
+
+def _keyframe_gap(text: str, source: str) -> float:
+    """The ``keyframe_gap_s`` option: seconds, under the pipeline's ``max_keyframe_gap_s``; "" for the source's
+    default."""
+    if not text:
+        return IMAGES_KEYFRAME_GAP_S if source == "images" else PipelineSettings().min_keyframe_gap_s
+    longest = PipelineSettings().max_keyframe_gap_s
+    try:
+        gap = float(text)
+    except ValueError:
+        gap = float("nan")
+    if not 0 <= gap < longest:
+        raise ConfigError(f"keyframe_gap_s={text}: seconds from 0 to under {longest:g} (the longest gap between "
+                          f"keyframes), e.g. 0.07 for every third frame of a 30 Hz camera")
+    return gap
+
+
 ANCHOR_STEP = (1e-3, np.radians(0.01))  # (m, rad): a new /vio/anchor once the anchor moved this much
 
 
@@ -165,7 +198,11 @@ def _moved(T_a: np.ndarray, T_b: np.ndarray, step_m: float, step_rad: float) -> 
 
 
 def _frame_transform(t_ns: int, parent: str, child: str, T_parent_child: np.ndarray) -> FrameTransform:
-    q = Rotation.from_matrix(T_parent_child[:3, :3]).as_quat(canonical=True)
+    import gtsam
+
+    # GTSAM's quaternion (Eigen's, x y z w): 2 us where scipy's from_matrix takes 60, at 200 poses a second
+    q = gtsam.Rot3(T_parent_child[:3, :3]).toQuaternion().coeffs()
+    q = -q if q[3] < 0 else q  # canonical: w >= 0, as acquire.frames writes them
     return FrameTransform(t_ns, parent, child, tuple(T_parent_child[:3, 3]), tuple(q))
 
 
@@ -179,7 +216,8 @@ class VioEstimator(Estimator):
     def __init__(self, imu_camera: str = "", device: str = "slam", imu_topic: str = "", features_topic: str = "",
                  calibration_topic: str = "", imu: str = "adis16448", factors: str = "normalised",
                  source: str = "features", image_topic: str = "", board: str = "", room_camera: str = "",
-                 room_image_topic: str = "", room_calibration_topic: str = "", loop: str = "") -> None:
+                 room_image_topic: str = "", room_calibration_topic: str = "", loop: str = "",
+                 keyframe_gap_s: str = "") -> None:
         from calibrate.boards import parse_board
         from estimate.vio.imu import imu_noise
 
@@ -193,6 +231,7 @@ class VioEstimator(Estimator):
             raise ConfigError("loop=on needs source=images: the loop closure describes the camera's images, and "
                               "feature tracks carry no descriptors")
         self.loop = source == "images" and loop != "off"
+        self.keyframe_gap_s = _keyframe_gap(keyframe_gap_s, source)
         if factors not in ("normalised", "fisheye_pixels"):
             raise ConfigError(f"factors {factors!r}: 'normalised' or 'fisheye_pixels'")
         self.fisheye_pixels = factors == "fisheye_pixels"
@@ -223,6 +262,8 @@ class VioEstimator(Estimator):
         self._loop_restarts = 0  # the pipeline's restarts the loop closure was made after
         self._T_world_odom = np.eye(4)  # its correction, as last published on /vio/loop
         self._loop_logged_ns = -(1 << 62)
+        self._map = None  # after lost tracking: the loop closure of the world before, which the new one is located in
+        self._T_room_map: np.ndarray | None = None  # that world's room anchor, if it had one
         self._calibration: CameraCalibration | None = None
         self._pipeline: VioPipeline | None = None
         self._reported = (0, 0)  # pipeline events and solver failures already logged
@@ -251,7 +292,8 @@ class VioEstimator(Estimator):
                 focal = float(np.sqrt(record.K[0] * record.K[4]))
                 fisheye = ((np.asarray(record.K, float).reshape(3, 3), np.asarray(record.D, float))
                            if self.fisheye_pixels and record.distortion_model == "kannala_brandt" else None)
-                self._pipeline = VioPipeline(self.T_imu_cam, focal, noise=self.noise, fisheye=fisheye)
+                self._pipeline = VioPipeline(self.T_imu_cam, focal, noise=self.noise, fisheye=fisheye,
+                                             settings=PipelineSettings(min_keyframe_gap_s=self.keyframe_gap_s))
                 if self.source == "images":
                     from estimate.vio.frontend import FeatureTracker
 
@@ -290,12 +332,11 @@ class VioEstimator(Estimator):
         tracked = time.perf_counter()
         state = self._pipeline.add_frame(frame)
         estimated = time.perf_counter()
-        out = self._log_lines()
-        if state is not None and self.loop:
-            out += self._close_loops(frame, grey)
-        self.timing.add(tracked - began, estimated - tracked, time.perf_counter() - estimated,
+        looped = state is not None and self.loop
+        closed = self._close_loops(frame, grey) if looped else []
+        self.timing.add(tracked - began, estimated - tracked, time.perf_counter() - estimated if looped else 0.0,
                         keyframe=state is not None)
-        return out + ([] if state is None else self._pose_outputs(state))
+        return self._log_lines() + closed + ([] if state is None else self._pose_outputs(state))
 
     def finish(self) -> list[Output]:
         if not self.timing.frames:
@@ -321,7 +362,8 @@ class VioEstimator(Estimator):
         if self._pipeline is None or self._pipeline.start_kind != "board":
             return (f"no room anchor: the VIO did not start on the board {self.board} (too few views of it in "
                     f"{self.image_topic}, or they did not fit); the estimate is in its own world frame")
-        return "no room anchor: tracking was lost after the board start, and the new world is not tied to the board"
+        return ("no room anchor: tracking was lost after the board start, and the new world is not tied to the board "
+                "(it was never relocalised in the world before; that needs source=images and its loop closure)")
 
     def _check_imu(self, t_frame_ns: int) -> None:
         """Frames for ``NO_IMU_S`` without one IMU sample: the IMU topic is wrong or empty (an error, not a wait)."""
@@ -345,26 +387,41 @@ class VioEstimator(Estimator):
     # --- the loop closure (estimate.vio.loop) -------------------------------------------------------
 
     def _new_loop_closure(self) -> None:
+        """The loop closure of a new world: the first, or the one after lost tracking, which is located in the
+        map of the world before (the first such world's, whose frame the outputs and the room anchor keep)."""
         from estimate.vio.loop import LoopClosure
 
-        if self.loop and self._calibration is not None:
-            self._loop = LoopClosure(self.T_imu_cam, self._calibration, field_mask=self._tracker.field_mask)
-            self._loop_restarts = self._pipeline.restarts
-            self._T_world_odom = np.eye(4)
+        if not (self.loop and self._calibration is not None):
+            return
+        if self._loop is not None and self._map is None:
+            self._map, self._T_room_map = self._loop, self._T_room_world
+        self._loop = LoopClosure(self.T_imu_cam, self._calibration, field_mask=self._tracker.field_mask,
+                                 prior_map=self._map)
+        self._loop_restarts = self._pipeline.restarts
+        self._T_world_odom = np.eye(4)
 
     def _close_loops(self, frame: FeatureFrame, grey: np.ndarray) -> list[Output]:
         """The keyframe to the loop closure; ``/vio/loop`` (``T_vio_world_vio_odom``, also on ``/tf``) when
-        a loop moved the correction, and a log line on the first loop and then at most every
-        ``LOOP_LOG_S``."""
+        a loop (or the relocalisation after lost tracking) moved the correction, and a log line on the
+        first loop and then at most every ``LOOP_LOG_S``, and on the relocalisation."""
         if self._pipeline.restarts != self._loop_restarts:
-            self._new_loop_closure()  # a new world after lost tracking: the old places are not in it
+            self._new_loop_closure()  # a new world after lost tracking
+        was_located = self._loop.T_map_world is not None
         loop = self._loop.add_keyframe(frame, grey, self._pipeline.backend)
-        if loop is None:
+        located = self._loop.T_map_world is not None
+        if loop is None and located == was_located:
             return []
-        self._T_world_odom = self._loop.correction
+        self._T_world_odom = (self._loop.T_map_world if located else np.eye(4)) @ self._loop.correction
         correction = _frame_transform(frame.t_ns, WORLD_FRAME, ODOMETRY_FRAME, self._T_world_odom)
         out = [("/vio/loop", correction), ("/tf", correction)]
-        if (loop.t_ns - self._loop_logged_ns) * 1e-9 >= LOOP_LOG_S:
+        if located and not was_located:
+            where = self._loop.located
+            out.append(("/vio/log", LogLine(where.t_ns, LogLevel.INFO, (
+                f"relocalised: the keyframe at {self._session_s(where.t_ns):.1f} s recognised the one at "
+                f"{self._session_s(where.t_old_ns):.1f} s of the world before tracking was lost ({where.inliers} "
+                f"of {where.matches} matches fit); the estimate is back in that world"
+                f"{' and in the room' if self._T_room_map is not None else ''}"), name="vio")))
+        if loop is not None and (loop.t_ns - self._loop_logged_ns) * 1e-9 >= LOOP_LOG_S:
             self._loop_logged_ns = loop.t_ns
             first = "loop closed" if len(self._loop.loops) == 1 else f"loop {len(self._loop.loops)} closed"
             out.append(("/vio/log", LogLine(loop.t_ns, LogLevel.INFO, (
@@ -417,11 +474,14 @@ class VioEstimator(Estimator):
         from estimate.vio.anchor import room_from_world
 
         T_world_board = self._pipeline.T_world_board
-        if self._T_room_board is None or T_world_board is None:
+        if self._T_room_board is not None and T_world_board is not None:
+            T_room_world = room_from_world(self._T_room_board, T_world_board)
+        elif self._loop is not None and self._loop.T_map_world is not None and self._T_room_map is not None:
+            T_room_world = self._T_room_map  # relocalised in the world the board tied to the room
+        else:
             self._T_room_world = None  # (a restart after lost tracking leaves the board's world)
             return []
         room = self._room_viewer.intrinsics.name
-        T_room_world = room_from_world(self._T_room_board, T_world_board)
         out = []
         if self._T_room_world is None or _moved(self._T_room_world, T_room_world, *ANCHOR_STEP):
             self._T_room_world = T_room_world

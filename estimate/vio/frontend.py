@@ -281,12 +281,14 @@ def _thin(uv_px: np.ndarray, track_lengths: np.ndarray, field: np.ndarray,
     places corners, and testing the mask dropped ~3 % of each batch of new corners a frame later."""
     mask = field.copy()
     keep = np.zeros(len(uv_px), bool)
+    uv = np.asarray(uv_px, float).reshape(-1, 2)
+    close = np.linalg.norm(uv[:, None] - uv[None], axis=2) < min_distance_px  # (N, N), once
+    pixels = np.round(uv).astype(int)
+    in_field = field[pixels[:, 1], pixels[:, 0]] == 255 if len(uv) else np.zeros(0, bool)
     for i in np.argsort(-track_lengths, kind="stable"):
-        u, v = (int(c) for c in np.round(uv_px[i]))
-        crowded = np.any(np.linalg.norm(uv_px[keep] - uv_px[i], axis=1) < min_distance_px)
-        if field[v, u] == 255 and not crowded:
+        if in_field[i] and not (close[i] & keep).any():
             keep[i] = True
-            cv2.circle(mask, (u, v), min_distance_px, 0, -1)
+            cv2.circle(mask, (int(pixels[i, 0]), int(pixels[i, 1])), min_distance_px, 0, -1)
     return keep, mask
 
 
@@ -396,13 +398,14 @@ class FeatureTracker:
             return np.zeros((0, 2))
         refined = refine_corners(image, corners.reshape(-1, 2), window_px=s.refine_window_px,
                                  max_shift_px=s.max_refine_shift_px)
-        taken, keep = list(tracked_uv), np.zeros(len(refined), bool)
-        for i, uv in enumerate(refined):  # strongest first, as goodFeaturesToTrack orders them
-            u, v = (int(c) for c in np.round(uv))
-            if self._field[v, u] == 255 and not (taken and np.any(np.linalg.norm(np.asarray(taken) - uv, axis=1)
-                                                                 < s.min_distance_px)):
-                keep[i] = True
-                taken.append(uv)
+        pixels = np.round(refined).astype(int)
+        keep = self._field[pixels[:, 1], pixels[:, 0]] == 255
+        keep &= ~(np.linalg.norm(refined[:, None] - np.asarray(tracked_uv).reshape(1, -1, 2), axis=2)
+                  < s.min_distance_px).any(axis=1)
+        close = np.linalg.norm(refined[:, None] - refined[None], axis=2) < s.min_distance_px
+        for i in range(len(refined)):  # strongest first, as goodFeaturesToTrack orders them
+            if keep[i]:
+                keep[i + 1:] &= ~close[i, i + 1:]
         return refined[keep]
 
     def _keyframe_rule(self, ids: np.ndarray, uv: np.ndarray) -> tuple[bool, float]:

@@ -47,7 +47,7 @@ from scipy.spatial.transform import Rotation
 from acquire.messages import CameraCalibration
 from estimate.vio.frontend import undistort_points
 from estimate.vio.inputs import FeatureFrame
-from estimate.vio.pose_graph import UP, PoseGraph, PoseGraphSettings
+from estimate.vio.pose_graph import UP, PoseGraph, PoseGraphSettings, yaw_only
 
 __all__ = ["LoopSettings", "Loop", "LoopClosure"]
 
@@ -71,6 +71,7 @@ class LoopSettings:
     max_jump_m: float = 0.3
     max_jump_deg: float = 5.0
     max_tilt_deg: float = 1.0
+    locate_ratio: float = 0.8  # Lowe's ratio test, for the search by appearance alone (relocalisation)
     graph: PoseGraphSettings = field(default_factory=PoseGraphSettings)
 
 
@@ -107,7 +108,7 @@ class LoopClosure:
     """Feed :meth:`add_keyframe` every keyframe with its image and the back end (module docstring)."""
 
     def __init__(self, T_imu_cam: np.ndarray, calibration: CameraCalibration, *, field_mask: np.ndarray | None = None,
-                 settings: LoopSettings = LoopSettings()) -> None:
+                 settings: LoopSettings = LoopSettings(), prior_map: LoopClosure | None = None) -> None:
         self.T_imu_cam, self.calibration, self.settings = np.asarray(T_imu_cam, float), calibration, settings
         K = np.asarray(calibration.K, float).reshape(3, 3)
         self._focal_px = float(K[0, 0] + K[1, 1]) / 2
@@ -118,6 +119,12 @@ class LoopClosure:
         self._nodes: list[_Node] = []
         self._pending: deque = deque()  # (t_ns, _Description) waiting to settle
         self._last_node_ns = -(1 << 62)
+        self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+        self._index = None  # (every node's descriptors, each one's node) for locate()
+        # the world before tracking was lost, and where this one is in it once a keyframe was recognised there
+        self.prior_map = prior_map
+        self.T_map_world: np.ndarray | None = None
+        self.located: Loop | None = None
 
     @property
     def correction(self) -> np.ndarray:
@@ -157,9 +164,15 @@ class LoopClosure:
         if T_odom_imu is None:
             return None  # (a keyframe the back end no longer knows)
         index = self.graph.add_node(T_odom_imu)
-        tracked = description.ids[description.ids >= 0]
-        points = backend.landmarks(tracked)
-        loop = self._close(t_ns, index, T_odom_imu, description, points)
+        points = backend.landmarks(description.ids[description.ids >= 0])
+        have = np.array([track in points for track in description.ids.tolist()], bool)
+        query_points = np.array([points[int(track)] for track in description.ids[have]]).reshape(-1, 3)
+        query_descriptors = description.descriptors[have]
+        loop = None
+        if len(query_points) >= self.settings.min_inliers:
+            loop = self._close(t_ns, index, T_odom_imu, query_points, query_descriptors)
+            if self.prior_map is not None and self.T_map_world is None:
+                self._locate_in_map(t_ns, query_points, query_descriptors)
         self._nodes.append(_Node(t_ns, index, description))
         return loop
 
@@ -182,15 +195,8 @@ class LoopClosure:
 
     # --- 3-5. matching, verification, correction ---------------------------------------------------
 
-    def _close(self, t_ns: int, index: int, T_odom_imu: np.ndarray, description: _Description,
-               points: dict[int, np.ndarray]) -> Loop | None:
-        s = self.settings
-        if len(points) < s.min_inliers:
-            return None
-        have = np.array([track in points for track in description.ids.tolist()])
-        query_ids = description.ids[have]
-        query_points = np.stack([points[int(track)] for track in query_ids])
-        query_descriptors = description.descriptors[have]
+    def _close(self, t_ns: int, index: int, T_odom_imu: np.ndarray, query_points: np.ndarray,
+               query_descriptors: np.ndarray) -> Loop | None:
         correction = self.correction
         best = None
         for node in self._candidates(t_ns, correction @ T_odom_imu):
@@ -214,29 +220,101 @@ class LoopClosure:
         """``(T_odom_imu of the old node by PnP, matches, inliers)``, or None when the checks fail."""
         s = self.settings
         pairs = self._match(points_odom, descriptors, old, T_odom_guess)
-        if len(pairs) < s.min_inliers:
+        found = self._pnp(points_odom, old, pairs, iterations=200)
+        if found is None:
             return None
-        query, target = pairs[:, 0], pairs[:, 1]
-        object_points = points_odom[query].astype(np.float64)
-        image_points = old.xy_norm[target].astype(np.float64)
-        threshold = s.ransac_px / self._focal_px
-        ok, rvec, tvec, inliers = cv2.solvePnPRansac(object_points, image_points, np.eye(3), None,
-                                                     reprojectionError=threshold, iterationsCount=200,
-                                                     confidence=0.999, flags=cv2.SOLVEPNP_AP3P)
-        if not ok or inliers is None or len(inliers) < s.min_inliers:
-            return None
-        inliers = inliers.ravel()
-        rvec, tvec = cv2.solvePnPRefineLM(object_points[inliers], image_points[inliers], np.eye(3), None, rvec, tvec)
-        T_cam_odom = np.eye(4)
-        T_cam_odom[:3, :3], T_cam_odom[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
-        T_odom_imu = np.linalg.inv(T_cam_odom) @ np.linalg.inv(self.T_imu_cam)
+        T_odom_imu, inliers = found
         jump_m = np.linalg.norm(T_odom_imu[:3, 3] - T_odom_guess[:3, 3])
         jump_deg = np.degrees(Rotation.from_matrix(T_odom_imu[:3, :3] @ T_odom_guess[:3, :3].T).magnitude())
         up_pnp, up_odom = T_odom_imu[:3, :3].T @ UP, T_odom_guess[:3, :3].T @ UP
         tilt_deg = np.degrees(np.arccos(np.clip(up_pnp @ up_odom, -1.0, 1.0)))
         if jump_m > s.max_jump_m or jump_deg > s.max_jump_deg or tilt_deg > s.max_tilt_deg:
             return None
-        return T_odom_imu, len(pairs), len(inliers)
+        return T_odom_imu, len(pairs), inliers
+
+    def _pnp(self, points: np.ndarray, old: _Description, pairs: np.ndarray, *, iterations: int
+             ) -> tuple[np.ndarray, int] | None:
+        """``(T_imu of the old node in the points' frame, inliers)`` by PnP RANSAC then Levenberg-Marquardt on
+        its inliers, from ``pairs`` (query point, old point); None under ``min_inliers``."""
+        s = self.settings
+        if len(pairs) < s.min_inliers:
+            return None
+        object_points = points[pairs[:, 0]].astype(np.float64)
+        image_points = old.xy_norm[pairs[:, 1]].astype(np.float64)
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(object_points, image_points, np.eye(3), None,
+                                                     reprojectionError=s.ransac_px / self._focal_px,
+                                                     iterationsCount=iterations, confidence=0.999,
+                                                     flags=cv2.SOLVEPNP_AP3P)
+        if not ok or inliers is None or len(inliers) < s.min_inliers:
+            return None
+        inliers = inliers.ravel()
+        rvec, tvec = cv2.solvePnPRefineLM(object_points[inliers], image_points[inliers], np.eye(3), None, rvec, tvec)
+        T_cam_points = np.eye(4)
+        T_cam_points[:3, :3], T_cam_points[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+        return np.linalg.inv(T_cam_points) @ np.linalg.inv(self.T_imu_cam), len(inliers)
+
+    # --- relocalisation in the map of the world before --------------------------------------------
+
+    def _locate_in_map(self, t_ns: int, points: np.ndarray, descriptors: np.ndarray) -> None:
+        """This world's node at ``t_ns`` (its points in this odometry's frame) searched for in :attr:`prior_map`; on
+        success :attr:`T_map_world` (this world's corrected frame in the map's) and :attr:`located`."""
+        found = self.prior_map.locate(points, descriptors)
+        if found is None:
+            return
+        T_map_odom, t_map_ns, matches, inliers = found
+        self.T_map_world = T_map_odom @ np.linalg.inv(self.correction)
+        self.located = Loop(t_ns, t_map_ns, matches, inliers, 0.0, 0.0)
+
+    def locate(self, points_other: np.ndarray, descriptors: np.ndarray) -> tuple[np.ndarray, int, int, int] | None:
+        """Where another world's keyframe (its triangulated points in that world and their descriptors) is in
+        this one, by appearance alone (no pose relates the two worlds): ``(T_this_other, t_ns of the node it
+        recognised, matches, inliers)``, a rotation about the vertical and a translation, or None.
+
+        Each descriptor votes for the node of its nearest neighbour among all nodes' (Lowe's ratio
+        test, ``locate_ratio``); the ``max_candidates`` nodes with the most votes are matched alone
+        (the same test) and verified by PnP RANSAC, with ``min_inliers`` and a tilt within
+        ``max_tilt_deg`` of level: both worlds have gravity along ``-z``."""
+        s = self.settings
+        if not self._nodes:
+            return None
+        if self._index is None or len(self._index[1]) != len(self._nodes):
+            self._index = (np.concatenate([n.description.descriptors for n in self._nodes]),
+                           np.concatenate([np.full(len(n.description.ids), k) for k, n in enumerate(self._nodes)]))
+        everything, node_of = self._index
+        votes = np.bincount([node_of[m.trainIdx] for m in self._ratio_matches(descriptors, everything)],
+                            minlength=len(self._nodes))
+        best = None
+        for k in np.argsort(-votes, kind="stable")[:s.max_candidates]:
+            if votes[k] < s.min_inliers // 2:
+                break
+            node = self._nodes[int(k)]
+            matches = self._ratio_matches(descriptors, node.description.descriptors)
+            pairs = np.array([(m.queryIdx, m.trainIdx) for m in matches], np.int64).reshape(-1, 2)
+            found = self._pnp(points_other, node.description, pairs, iterations=500)
+            if found is None:
+                continue
+            T_other_node, inliers = found
+            T_this_other = self.graph.corrected(node.index) @ np.linalg.inv(T_other_node)
+            tilt_deg = np.degrees(np.arccos(np.clip(T_this_other[2, 2], -1.0, 1.0)))
+            if tilt_deg <= s.max_tilt_deg and (best is None or inliers > best[3]):
+                level = yaw_only(T_this_other)  # the node's position kept where this world has it
+                level[:3, 3] = self.graph.corrected(node.index)[:3, 3] - level[:3, :3] @ T_other_node[:3, 3]
+                best = (level, node.t_ns, len(pairs), inliers)
+        return best
+
+    def _ratio_matches(self, query: np.ndarray, train: np.ndarray) -> list:
+        """Each query descriptor's nearest in ``train`` when under ``max_hamming`` and clearly nearer than the
+        second (``locate_ratio``), each train descriptor taken once."""
+        s = self.settings
+        if len(train) < 2 or len(query) == 0:
+            return []
+        kept = {}
+        for pair in self._matcher.knnMatch(query, train, k=2):
+            if len(pair) == 2 and pair[0].distance <= s.max_hamming and pair[0].distance < s.locate_ratio * pair[1].distance:
+                best = kept.get(pair[0].trainIdx)
+                if best is None or pair[0].distance < best.distance:
+                    kept[pair[0].trainIdx] = pair[0]
+        return list(kept.values())
 
     def _match(self, points_odom: np.ndarray, descriptors: np.ndarray, old: _Description,
                T_odom_guess: np.ndarray) -> np.ndarray:

@@ -35,9 +35,12 @@ UP = np.array([0.0, 0.0, 1.0])  # the world's vertical: gravity is along -z
 class PoseGraphSettings:
     odometry_rotation_sd_rad: float = 1e-3  # per edge between consecutive nodes (0.3 s of odometry)
     odometry_translation_sd_m: float = 5e-3
-    loop_rotation_sd_rad: float = 2e-3  # a relocalisation's PnP against triangulated points
-    loop_translation_sd_m: float = 0.01
-    loop_huber_k: float = 5.0  # Huber's threshold, in standard deviations (VINS-Mono: 0.1 m)
+    # a relocalisation's PnP against the window's triangulated points: on the simulated sessions
+    # (0.17-0.19 deg, 1.9-2.5 cm in the room) half these sigmas made the corrected poses worse
+    # than the odometry (0.33 deg, 2.2 cm against 0.16 deg, 1.6 cm on seed 0)
+    loop_rotation_sd_rad: float = 5e-3
+    loop_translation_sd_m: float = 0.02
+    loop_huber_k: float = 3.0  # Huber's threshold, in standard deviations
     attitude_sd_rad: float = 1e-3
     prior_sd: float = 1e-4  # the first node's, in rad and m: the world stays the odometry's
     extra_iterations: int = 2  # solver updates after a loop's

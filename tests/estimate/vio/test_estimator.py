@@ -69,7 +69,9 @@ def test_the_estimators_options_are_checked(tmp_path, capsys):
     calibration = tmp_path / "imu_camera.yaml"
     write_calibration(calibration, calibration_document("imu-camera", inputs={}, values={"t_offset_s": 0.0},
                                                         transforms=[transform_entry("imu", "cam", np.eye(4))]))
-    for option, words in (("vio.imu=bmi999", "adis16448, zr300"), ("vio.factors=points", "fisheye_pixels")):
+    for option, words in (("vio.imu=bmi999", "adis16448, zr300"), ("vio.factors=points", "fisheye_pixels"),
+                          ("vio.loop=yes", "'on' or 'off'"), ("vio.loop=on", "needs source=images"),
+                          ("vio.keyframe_gap_s=0.5", "under 0.1"), ("vio.keyframe_gap_s=fast", "seconds from 0")):
         assert main(["replay", str(log), "--estimator", "vio", "--option", f"vio.imu_camera={calibration}",
                      "--option", option]) == 2
         assert words in capsys.readouterr().err
@@ -130,13 +132,13 @@ def test_the_slam3d_rigs_head_pose_from_a_simulated_session(tmp_path):
 @pytest.mark.slow
 def test_the_head_pose_from_the_fisheye_images_themselves(tmp_path):
     """``source=images``: the front end tracks the rendered 30 Hz fisheye images (drivers.sim's slam3d_images),
-    the back end takes its tracks; the same start and about the accuracy of the simulated tracks."""
+    the back end takes its tracks; the same start, and better than the simulated tracks."""
     log, calibration, (t_true, p_true) = simulated_session(tmp_path, "slam3d_images", 16.0)
     poses, lines = replay_vio(log, calibration, tmp_path / "vio.mcap", "vio.source=images")
     assert any(line.startswith("started moving") for line in lines) and sum("restarted" in x for x in lines) <= 1
     ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses], t_true, p_true)
     print(f"slam3d images, 16 s: {len(poses)} poses, RMS ATE {ate.rmse_m:.3f} m")
-    assert len(poses) > 100 and ate.rmse_m < 0.08  # 0.03-0.04 m, about what the simulated tracks give
+    assert len(poses) > 60 and ate.rmse_m < 0.04  # 0.009 m at 10 keyframes a second (0.047 m before the corner refinement)
 
 
 def test_a_log_without_the_cameras_imu_is_an_error(tmp_path, capsys):
@@ -244,3 +246,60 @@ def test_loop_closure_on_the_fisheye_images_in_the_room(tmp_path):
           f"{np.mean(corrected[0]) * 100:.1f} cm; odometry {np.mean(raw[1]):.2f} deg, {np.mean(raw[0]) * 100:.1f} cm")
     assert np.mean(corrected[1]) < 0.5 and np.mean(corrected[0]) < 0.03  # the issue's goal, over 2 minutes
     assert np.mean(corrected[0]) < np.mean(raw[0]) + 0.003
+
+
+def blanked(log, out, topic: str, from_s: float, to_s: float):
+    """``log``'s messages into ``out`` with ``topic``'s images black from ``from_s`` to ``to_s`` into the log (the
+    camera covered)."""
+    import dataclasses
+
+    with LogReader(log) as reader, LogWriter(out) as writer:
+        t0 = None
+        for msg in reader.messages():
+            t0 = msg.log_time_ns if t0 is None else t0
+            record = msg.record
+            if msg.topic == topic and from_s <= (msg.log_time_ns - t0) * 1e-9 < to_s:
+                record = dataclasses.replace(record, pixels=np.zeros_like(record.pixels))
+            writer.write(msg.topic, record, log_time_ns=msg.log_time_ns)
+    return out
+
+
+@pytest.mark.slow
+def test_after_lost_tracking_the_estimate_is_relocalised_in_the_room(tmp_path):
+    """The camera covered for 4 s, 20 s into the session: tracking is lost and the estimate starts again in a
+    world of its own, which the loop closure then finds in the world before (by appearance: a keyframe that
+    recognises a place seen before the loss); from then on the poses are back in that world and the room."""
+    import json
+
+    from acquire.frames import transform_from_pos_quat
+
+    log, calibration, _ = simulated_session(tmp_path, "slam3d_images", 40.0)
+    with LogReader(log) as reader:
+        truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
+        head = [(msg.log_time_ns, transform_from_pos_quat(msg.record.translation_m, msg.record.quat_xyzw))
+                for msg in reader.messages(["/gt/head"])]
+    covered = blanked(log, tmp_path / "covered.mcap", "/slam/image", 20.0, 24.0)
+    out = tmp_path / "vio.mcap"
+    _, lines = replay_vio(covered, calibration, out, "vio.source=images",
+                          f"vio.board={truth['anchor_board']['board']}", "vio.room_camera=kinect")
+    with LogReader(out) as reader:
+        room = [msg.record for msg in reader.messages(["/vio/room_pose"])]
+        warnings = [msg.record.message for msg in reader.messages(["/vio/log"])
+                    if msg.record.level == m.LogLevel.WARNING]
+    print("\n".join(line for line in lines if line.startswith(("tracking lost", "started", "relocalised"))))
+    assert any(line.startswith("tracking lost") for line in lines)
+    relocalised = [line for line in lines if line.startswith("relocalised: ")]
+    assert relocalised and relocalised[0].endswith("the estimate is back in that world and in the room")
+    assert not [w for w in warnings if w.startswith("no room anchor")]
+    t0 = head[0][0]
+    after = [p for p in room if (p.t_ns - t0) * 1e-9 > 24.0]
+    assert after and (after[0].t_ns - t0) * 1e-9 < 36.0
+    mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
+    T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
+    T_kinect_world = np.linalg.inv(np.array(truth["T_world_kinect"]))
+    position_m, angle_deg = pose_errors(
+        [p.t_ns for p in after], [transform_from_pos_quat(p.translation_m, p.quat_xyzw) for p in after],
+        [t for t, _ in head], [T_kinect_world @ T @ T_head_imu for _, T in head])
+    print(f"relocalised in the room from {(after[0].t_ns - t0) * 1e-9:.1f} s: {np.mean(angle_deg):.2f} deg, "
+          f"{np.mean(position_m) * 100:.1f} cm mean")
+    assert np.mean(angle_deg) < 1.0 and np.mean(position_m) < 0.05
