@@ -19,7 +19,7 @@ drift in a 4-DoF pose graph. Here (:class:`LoopClosure`, fed every keyframe with
    ``max_candidates``. The odometry drifts by centimetres, so its own pose is a far stronger
    prior than appearance alone: this keyframe database answers by place, where VINS-Mono's
    DBoW2 answers by appearance (the simulated room's grey rectangles all look alike to a bag of
-   words; a lost-and-restarted estimate, whose world is a new one, is not relocalised here).
+   words). Appearance alone is for the one case without a prior, step 6.
 3. **matching** -- each of the new node's triangulated points, projected into the candidate through
    the candidate's corrected pose, is matched to the candidate's described point within
    ``guide_deg`` of that ray with the least Hamming distance, if under ``max_hamming``; each
@@ -33,6 +33,13 @@ drift in a 4-DoF pose graph. Here (:class:`LoopClosure`, fed every keyframe with
 5. **correction** -- the loop ``inv(T_odom_old') @ T_odom_new`` goes into the pose graph, and
    :attr:`LoopClosure.correction` (``T_world_odom``, yaw and translation) carries the odometry's
    poses into the corrected world from then on.
+6. **relocalisation** -- after lost tracking the estimate starts again in a world of its own; the
+   loop closure of the world before is then the ``prior_map`` of the new one, and each new node
+   is searched for in it (:meth:`LoopClosure.locate`) until one is found: each descriptor votes
+   for the node of its nearest neighbour among all the map's (Lowe's ratio test), the nodes with
+   the most votes are matched alone and verified by PnP RANSAC and a level check (both worlds
+   have gravity along ``-z``). :attr:`LoopClosure.T_map_world` then carries the new world's
+   corrected poses into the map's world (and so into the room, when the map was anchored there).
 """
 
 from __future__ import annotations
