@@ -80,17 +80,11 @@ def test_the_estimators_options_are_checked(tmp_path, capsys):
 def simulated_session(tmp_path, scenario: str, duration_s: float):
     """A simulated slam3d session's log, its imu-camera calibration file (the simulated mounting and time
     offset: what gazerig calibrate imu-camera and the mounting drawing give) and the IMU's true positions."""
-    import json
-
-    from acquire.frames import transform_from_pos_quat
     from drivers.sim.catalog import simulate_session
 
     log = tmp_path / f"{scenario}.mcap"
     simulate_session(scenario, log, seed=0, duration_s=duration_s)
-    with LogReader(log) as reader:
-        truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
-        head = [(msg.log_time_ns, transform_from_pos_quat(msg.record.translation_m, msg.record.quat_xyzw))
-                for msg in reader.messages(["/gt/head"])]
+    truth, head = session_truth(log)
     mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
     calibration = tmp_path / "slam_camera_imu.yaml"
     write_calibration(calibration, calibration_document(
@@ -109,6 +103,41 @@ def replay_vio(log, calibration, out, *options):
     with LogReader(out) as reader:
         return ([msg.record for msg in reader.messages(["/vio/pose"])],
                 [msg.record.message for msg in reader.messages(["/vio/log"])])
+
+
+def session_truth(log) -> tuple[dict, list]:
+    """A simulated session's ground-truth metadata and its head poses ``(t_ns, T_world_head)``."""
+    import json
+
+    from acquire.frames import transform_from_pos_quat
+
+    with LogReader(log) as reader:
+        truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
+        head = [(msg.log_time_ns, transform_from_pos_quat(msg.record.translation_m, msg.record.quat_xyzw))
+                for msg in reader.messages(["/gt/head"])]
+    return truth, head
+
+
+def room_errors(truth: dict, head: list, poses, T_kinect_parent: np.ndarray = np.eye(4)):
+    """``(position m, orientation deg)`` per pose (``FrameTransform`` ``T_<parent>_<imu>``, into the Kinect's frame
+    by ``T_kinect_parent``) against the truth at its time, with no alignment."""
+    from acquire.frames import transform_from_pos_quat
+
+    mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
+    T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
+    T_kinect_world = np.linalg.inv(np.array(truth["T_world_kinect"]))
+    return pose_errors([p.t_ns for p in poses],
+                       [T_kinect_parent @ transform_from_pos_quat(p.translation_m, p.quat_xyzw) for p in poses],
+                       [t for t, _ in head], [T_kinect_world @ T @ T_head_imu for _, T in head])
+
+
+@pytest.fixture(scope="module")
+def images_session(tmp_path_factory):
+    """40 s of the simulated session with its rendered fisheye images (40 s to make; the room tests share it):
+    ``(log, calibration, truth, head)``."""
+    tmp_path = tmp_path_factory.mktemp("images_session")
+    log, calibration, _ = simulated_session(tmp_path, "slam3d_images", 40.0)
+    return (log, calibration, *session_truth(log))
 
 
 @pytest.mark.slow
@@ -158,15 +187,8 @@ def test_a_log_without_the_cameras_imu_is_an_error(tmp_path, capsys):
 def test_the_head_pose_in_the_room_through_the_chessboard_at_the_start(tmp_path):
     """The SLAM 3D gaze protocol: the board the SLAM camera and the Kinect both see for the session's first
     1.5 s starts the VIO (its metric scale) and anchors it to the Kinect's frame; no trajectory alignment."""
-    import json
-
-    from acquire.frames import transform_from_pos_quat
-
     log, calibration, _ = simulated_session(tmp_path, "slam3d", 20.0)
-    with LogReader(log) as reader:
-        truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
-        head = [(msg.log_time_ns, transform_from_pos_quat(msg.record.translation_m, msg.record.quat_xyzw))
-                for msg in reader.messages(["/gt/head"])]
+    truth, head = session_truth(log)
     board = truth["anchor_board"]
     out = tmp_path / "vio.mcap"
     _, lines = replay_vio(log, calibration, out, f"vio.board={board['board']}", "vio.room_camera=kinect")
@@ -179,12 +201,7 @@ def test_the_head_pose_in_the_room_through_the_chessboard_at_the_start(tmp_path)
     assert anchors and {(a.parent_frame_id, a.child_frame_id) for a in anchors} == {("kinect", "vio_world")}
     assert anchors[0].t_ns == room[0].t_ns and np.all(np.diff([a.t_ns for a in anchors]) > 0)
     assert {p.parent_frame_id for p in room} == {"kinect"} and (room[0].t_ns - head[0][0]) * 1e-9 < 2.0
-    mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
-    T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
-    T_kinect_world = np.linalg.inv(np.array(truth["T_world_kinect"]))
-    position_m, angle_deg = pose_errors(
-        [p.t_ns for p in room], [transform_from_pos_quat(p.translation_m, p.quat_xyzw) for p in room],
-        [t for t, _ in head], [T_kinect_world @ T @ T_head_imu for _, T in head])
+    position_m, angle_deg = room_errors(truth, head, room)
     print(f"slam3d in the room, 20 s: {np.mean(angle_deg):.2f} deg, {np.mean(position_m) * 100:.1f} cm mean")
     # 0.1 deg and 1.3 cm here, with the board's views in the smoother (0.6 deg and 6 cm when only the start
     # used them); the paper's VINS-Mono: 1.4 deg, 8.4 cm; the goal over 2 minutes: 0.5 deg, 3 cm
@@ -208,19 +225,13 @@ def test_a_room_anchor_that_never_came_is_said_at_the_end(tmp_path):
 
 
 @pytest.mark.slow
-def test_loop_closure_on_the_fisheye_images_in_the_room(tmp_path):
+def test_loop_closure_on_the_fisheye_images_in_the_room(images_session, tmp_path):
     """``source=images`` with the board and the room camera: the loop closure (on by default with images)
     recognises places the subject comes back to, and its corrected poses are no worse in the room than the
     odometry's own (``/vio/odometry``, through the same anchor)."""
-    import json
-
     from acquire.frames import transform_from_pos_quat
 
-    log, calibration, _ = simulated_session(tmp_path, "slam3d_images", 40.0)
-    with LogReader(log) as reader:
-        truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
-        head = [(msg.log_time_ns, transform_from_pos_quat(msg.record.translation_m, msg.record.quat_xyzw))
-                for msg in reader.messages(["/gt/head"])]
+    log, calibration, truth, head = images_session
     out = tmp_path / "vio.mcap"
     _, lines = replay_vio(log, calibration, out, "vio.source=images", f"vio.board={truth['anchor_board']['board']}",
                           "vio.room_camera=kinect")
@@ -233,15 +244,8 @@ def test_loop_closure_on_the_fisheye_images_in_the_room(tmp_path):
     assert any(line.startswith("loop closure: ") and "loops closed over" in line for line in lines)
     assert loops and {(x.parent_frame_id, x.child_frame_id) for x in loops} == {("vio_world", "vio_odom")}
     assert [p.t_ns for p in odometry] == [p.t_ns for p in room] and odometry[0].parent_frame_id == "vio_odom"
-    mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
-    T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
-    T_kinect_world = np.linalg.inv(np.array(truth["T_world_kinect"]))
-    reference = ([t for t, _ in head], [T_kinect_world @ T @ T_head_imu for _, T in head])
-    T_room_world = transform_from_pos_quat(anchor.translation_m, anchor.quat_xyzw)
-    corrected = pose_errors([p.t_ns for p in room], [transform_from_pos_quat(p.translation_m, p.quat_xyzw)
-                                                     for p in room], *reference)
-    raw = pose_errors([p.t_ns for p in odometry], [T_room_world @ transform_from_pos_quat(p.translation_m, p.quat_xyzw)
-                                                   for p in odometry], *reference)
+    corrected = room_errors(truth, head, room)
+    raw = room_errors(truth, head, odometry, transform_from_pos_quat(anchor.translation_m, anchor.quat_xyzw))
     print(f"slam3d images in the room, 40 s, {len(loops)} loops: corrected {np.mean(corrected[1]):.2f} deg, "
           f"{np.mean(corrected[0]) * 100:.1f} cm; odometry {np.mean(raw[1]):.2f} deg, {np.mean(raw[0]) * 100:.1f} cm")
     assert np.mean(corrected[1]) < 0.5 and np.mean(corrected[0]) < 0.03  # the issue's goal, over 2 minutes
@@ -265,19 +269,11 @@ def blanked(log, out, topic: str, from_s: float, to_s: float):
 
 
 @pytest.mark.slow
-def test_after_lost_tracking_the_estimate_is_relocalised_in_the_room(tmp_path):
+def test_after_lost_tracking_the_estimate_is_relocalised_in_the_room(images_session, tmp_path):
     """The camera covered for 4 s, 20 s into the session: tracking is lost and the estimate starts again in a
     world of its own, which the loop closure then finds in the world before (by appearance: a keyframe that
     recognises a place seen before the loss); from then on the poses are back in that world and the room."""
-    import json
-
-    from acquire.frames import transform_from_pos_quat
-
-    log, calibration, _ = simulated_session(tmp_path, "slam3d_images", 40.0)
-    with LogReader(log) as reader:
-        truth = {k: json.loads(v) for k, v in reader.metadata()["ground_truth"].items()}
-        head = [(msg.log_time_ns, transform_from_pos_quat(msg.record.translation_m, msg.record.quat_xyzw))
-                for msg in reader.messages(["/gt/head"])]
+    log, calibration, truth, head = images_session
     covered = blanked(log, tmp_path / "covered.mcap", "/slam/image", 20.0, 24.0)
     out = tmp_path / "vio.mcap"
     _, lines = replay_vio(covered, calibration, out, "vio.source=images",
@@ -294,12 +290,7 @@ def test_after_lost_tracking_the_estimate_is_relocalised_in_the_room(tmp_path):
     t0 = head[0][0]
     after = [p for p in room if (p.t_ns - t0) * 1e-9 > 24.0]
     assert after and (after[0].t_ns - t0) * 1e-9 < 36.0
-    mounting = {k: np.array(v) for k, v in truth["mounting"].items()}
-    T_head_imu = mounting["T_head_slam_cam"] @ mounting["T_slam_cam_slam_imu"]
-    T_kinect_world = np.linalg.inv(np.array(truth["T_world_kinect"]))
-    position_m, angle_deg = pose_errors(
-        [p.t_ns for p in after], [transform_from_pos_quat(p.translation_m, p.quat_xyzw) for p in after],
-        [t for t, _ in head], [T_kinect_world @ T @ T_head_imu for _, T in head])
+    position_m, angle_deg = room_errors(truth, head, after)
     print(f"relocalised in the room from {(after[0].t_ns - t0) * 1e-9:.1f} s: {np.mean(angle_deg):.2f} deg, "
           f"{np.mean(position_m) * 100:.1f} cm mean")
     assert np.mean(angle_deg) < 1.0 and np.mean(position_m) < 0.05
