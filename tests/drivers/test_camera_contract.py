@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -140,9 +141,11 @@ def test_the_openni2_dummy_keeps_the_contract_in_a_process_of_its_own():
                             "streams_images and openni2"], capture_output=True, text=True, timeout=240,
                            env={**os.environ, OPENNI_CHILD: "1"}, cwd=os.path.dirname(os.path.dirname(
                                os.path.dirname(os.path.abspath(__file__)))))
-    # the verdict is the child's own; a crash after it (the Dummy's unjoined thread, at teardown) is the SDK's
-    assert "1 passed" in child.stdout, child.stdout[-3000:] + child.stderr[-2000:]
-    assert child.returncode in (0, -11), (child.returncode, child.stdout[-2000:])
+    # the verdict is the child's own: its summary line, or when the SDK crashed the child before that (the
+    # Dummy's unjoined thread, at teardown or while the summary prints) its progress line, one pass
+    passed = "1 passed" in child.stdout or re.search(r"^\.\s*\[100%\]$", child.stdout, re.MULTILINE)
+    assert passed, child.stdout[-3000:] + child.stderr[-2000:]
+    assert child.returncode in (0, -11, -6), (child.returncode, child.stdout[-2000:])
 
 
 def _read_until(device, n_images: int, reads: int = 400) -> list[Sample]:
