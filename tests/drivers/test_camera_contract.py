@@ -136,14 +136,19 @@ def camera(request, tmp_path_factory):
 
 
 def test_the_openni2_dummy_keeps_the_contract_in_a_process_of_its_own():
+    """The Dummy's never-joined frame thread can crash its process at any time after a stop (the SDK's bug):
+    a child that crashed before it gave a verdict runs again, up to three times."""
     pytest.importorskip("openni")
-    child = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__, "-k",
-                            "streams_images and openni2"], capture_output=True, text=True, timeout=240,
-                           env={**os.environ, OPENNI_CHILD: "1"}, cwd=os.path.dirname(os.path.dirname(
-                               os.path.dirname(os.path.abspath(__file__)))))
-    # the verdict is the child's own: its summary line, or when the SDK crashed the child before that (the
-    # Dummy's unjoined thread, at teardown or while the summary prints) its progress line, one pass
-    passed = "1 passed" in child.stdout or re.search(r"^\.\s*\[100%\]$", child.stdout, re.MULTILINE)
+    for _ in range(3):
+        child = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__, "-k",
+                                "streams_images and openni2"], capture_output=True, text=True, timeout=240,
+                               env={**os.environ, OPENNI_CHILD: "1"}, cwd=os.path.dirname(os.path.dirname(
+                                   os.path.dirname(os.path.abspath(__file__)))))
+        # the verdict is the child's own: its summary line, or when the SDK crashed it while the summary
+        # printed, its progress line (one pass)
+        passed = "1 passed" in child.stdout or re.search(r"^\.\s*\[100%\]$", child.stdout, re.MULTILINE)
+        if passed or child.returncode >= 0:
+            break
     assert passed, child.stdout[-3000:] + child.stderr[-2000:]
     assert child.returncode in (0, -11, -6), (child.returncode, child.stdout[-2000:])
 
