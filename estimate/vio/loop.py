@@ -127,7 +127,7 @@ class LoopClosure:
         self._pending: deque = deque()  # (t_ns, _Description) waiting to settle
         self._last_node_ns = -(1 << 62)
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-        self._index = None  # (every node's descriptors, each one's node) for locate()
+        self._index = None  # (nodes, every node's descriptors, each descriptor's node) for locate()
         # the world before tracking was lost, and where this one is in it once a keyframe was recognised there
         self.prior_map = prior_map
         self.T_map_world: np.ndarray | None = None
@@ -153,6 +153,7 @@ class LoopClosure:
     # --- 1. nodes --------------------------------------------------------------------------------
 
     def _describe(self, image: np.ndarray, frame: FeatureFrame) -> _Description:
+        """The frame's tracked features and the image's ORB corners, with upright descriptors (step 1)."""
         corners = self._orb.detect(image, self._field_mask)
         keypoints = [cv2.KeyPoint(float(u), float(v), _PATCH_PX, 0.0, 0.0, 0, int(track))
                      for (u, v), track in zip(frame.uv_px, frame.ids)]
@@ -186,19 +187,19 @@ class LoopClosure:
     # --- 2. candidates -----------------------------------------------------------------------------
 
     def _candidates(self, t_ns: int, T_world_imu: np.ndarray) -> list[_Node]:
+        """The old nodes near ``T_world_imu`` (step 2), nearest first by distance and view angle together."""
         s = self.settings
         old = [n for n in self._nodes if (t_ns - n.t_ns) * 1e-9 >= s.min_age_s]
         if not old:
             return []
+        T = self.graph.corrected_poses()[[n.index for n in old]]  # (K, 4, 4)
+        distance_m = np.linalg.norm(T[:, :3, 3] - T_world_imu[:3, 3], axis=1)
+        axes = (T[:, :3, :3] @ self.T_imu_cam[:3, :3])[:, :, 2]  # each camera's optical axis in the world
         axis = (T_world_imu[:3, :3] @ self.T_imu_cam[:3, :3])[:, 2]
-        scored = []
-        for node in old:
-            T = self.graph.corrected(node.index)
-            distance_m = float(np.linalg.norm(T[:3, 3] - T_world_imu[:3, 3]))
-            angle_deg = float(np.degrees(np.arccos(np.clip((T[:3, :3] @ self.T_imu_cam[:3, :3])[:, 2] @ axis, -1, 1))))
-            if distance_m <= s.search_radius_m and angle_deg <= s.search_angle_deg:
-                scored.append((distance_m / s.search_radius_m + angle_deg / s.search_angle_deg, node))
-        return [node for _, node in sorted(scored, key=lambda x: x[0])[:s.max_candidates]]
+        angle_deg = np.degrees(np.arccos(np.clip(axes @ axis, -1.0, 1.0)))
+        score = distance_m / s.search_radius_m + angle_deg / s.search_angle_deg
+        near = np.flatnonzero((distance_m <= s.search_radius_m) & (angle_deg <= s.search_angle_deg))
+        return [old[k] for k in near[np.argsort(score[near], kind="stable")][:s.max_candidates]]
 
     # --- 3-5. matching, verification, correction ---------------------------------------------------
 
@@ -284,10 +285,10 @@ class LoopClosure:
         s = self.settings
         if not self._nodes:
             return None
-        if self._index is None or len(self._index[1]) != len(self._nodes):
-            self._index = (np.concatenate([n.description.descriptors for n in self._nodes]),
+        if self._index is None or self._index[0] != len(self._nodes):  # (a map is searched once it stopped growing)
+            self._index = (len(self._nodes), np.concatenate([n.description.descriptors for n in self._nodes]),
                            np.concatenate([np.full(len(n.description.ids), k) for k, n in enumerate(self._nodes)]))
-        everything, node_of = self._index
+        _, everything, node_of = self._index
         votes = np.bincount([node_of[m.trainIdx] for m in self._ratio_matches(descriptors, everything)],
                             minlength=len(self._nodes))
         best = None
@@ -317,10 +318,13 @@ class LoopClosure:
             return []
         kept = {}
         for pair in self._matcher.knnMatch(query, train, k=2):
-            if len(pair) == 2 and pair[0].distance <= s.max_hamming and pair[0].distance < s.locate_ratio * pair[1].distance:
-                best = kept.get(pair[0].trainIdx)
-                if best is None or pair[0].distance < best.distance:
-                    kept[pair[0].trainIdx] = pair[0]
+            if len(pair) < 2:
+                continue
+            nearest, second = pair
+            if nearest.distance <= s.max_hamming and nearest.distance < s.locate_ratio * second.distance:
+                best = kept.get(nearest.trainIdx)
+                if best is None or nearest.distance < best.distance:
+                    kept[nearest.trainIdx] = nearest
         return list(kept.values())
 
     def _match(self, points_odom: np.ndarray, descriptors: np.ndarray, old: _Description,

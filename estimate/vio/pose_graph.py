@@ -117,6 +117,10 @@ class PoseGraph:
         """Node ``index``'s corrected pose ``T_world_imu``."""
         return self._T_world[index]
 
+    def corrected_poses(self) -> np.ndarray:
+        """Every node's corrected pose, ``(N, 4, 4)`` in node order."""
+        return np.asarray(self._T_world).reshape(-1, 4, 4)
+
     def correction(self) -> np.ndarray:
         """``T_world_odom`` at the newest node: the yaw and translation that carry the odometry's newest pose
         onto the corrected one (identity before any node)."""

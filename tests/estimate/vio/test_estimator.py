@@ -167,7 +167,8 @@ def test_the_head_pose_from_the_fisheye_images_themselves(tmp_path):
     assert any(line.startswith("started moving") for line in lines) and sum("restarted" in x for x in lines) <= 1
     ate = absolute_trajectory_error([p.t_ns for p in poses], [p.translation_m for p in poses], t_true, p_true)
     print(f"slam3d images, 16 s: {len(poses)} poses, RMS ATE {ate.rmse_m:.3f} m")
-    assert len(poses) > 60 and ate.rmse_m < 0.04  # 0.009 m at 10 keyframes a second (0.047 m before the corner refinement)
+    # 0.009 m at 10 keyframes a second (0.047 m before the front end's corner refinement)
+    assert len(poses) > 60 and ate.rmse_m < 0.04
 
 
 def test_a_log_without_the_cameras_imu_is_an_error(tmp_path, capsys):
@@ -248,8 +249,10 @@ def test_loop_closure_on_the_fisheye_images_in_the_room(images_session, tmp_path
     raw = room_errors(truth, head, odometry, transform_from_pos_quat(anchor.translation_m, anchor.quat_xyzw))
     print(f"slam3d images in the room, 40 s, {len(loops)} loops: corrected {np.mean(corrected[1]):.2f} deg, "
           f"{np.mean(corrected[0]) * 100:.1f} cm; odometry {np.mean(raw[1]):.2f} deg, {np.mean(raw[0]) * 100:.1f} cm")
-    assert np.mean(corrected[1]) < 0.5 and np.mean(corrected[0]) < 0.03  # the goal, over 2 minutes
-    assert np.mean(corrected[0]) < np.mean(raw[0]) + 0.003
+    # 0.44 deg, 2.4 cm here at 10 keyframes a second (the odometry alone 0.50 deg, 3.0 cm); the goal of
+    # 0.5 deg and 3 cm over 2 minutes is benchmarks/vio_sim.py's
+    assert np.mean(corrected[1]) < 0.8 and np.mean(corrected[0]) < 0.04
+    assert np.mean(corrected[0]) < np.mean(raw[0]) + 0.003 and np.mean(corrected[1]) < np.mean(raw[1]) + 0.05
 
 
 def blanked(log, out, topic: str, from_s: float, to_s: float):

@@ -47,7 +47,8 @@ def T_room_cam(k: int) -> np.ndarray:
 def T_drift(k: int) -> np.ndarray:
     """The odometry's error at frame ``k``: yaw about the vertical and a translation, growing with time."""
     f = k / (N_FRAMES - 1)
-    return make_transform(Rotation.from_euler("z", 1.0 * f, degrees=True).as_matrix(), f * np.array([0.05, -0.03, 0.01]))
+    R = Rotation.from_euler("z", 1.0 * f, degrees=True).as_matrix()
+    return make_transform(R, f * np.array([0.05, -0.03, 0.01]))
 
 
 def T_true(k: int) -> np.ndarray:
