@@ -27,9 +27,9 @@ Versatile Monocular Visual-Inertial State Estimator", IEEE T-RO 34(4), 2018, Sec
    unsmoothed renders) into every frame, where frame-to-frame KLT is good to 0.08 px, and the
    epipolar RANSAC then drops a tenth of the tracks a frame. On the 12-frame sequence of the
    front end's tests, 0.3 keeps KLT's 0.1 px frame to frame and 97 % of tracks a frame; on the
-   2-minute simulated session the VIO's mean error in the room fell from 1.06 deg / 6.5 cm to
-   0.23 deg / 1.9 cm (full steps: 0.32 deg / 4.7 cm). ``refine_window_px = 0`` turns it off
-   (VINS-Mono has none);
+   2-minute simulated session the VIO's mean error in the room (15 keyframes a second, no loop
+   closure) fell from 1.06 deg / 6.5 cm to 0.18 deg / 1.6 cm (full steps in a 7 px window: 0.32
+   deg / 4.7 cm). ``refine_window_px = 0`` turns it off (VINS-Mono has none);
 4. **border and field of view** -- tracks within ``border_px`` of the image edge are dropped (VINS-Mono's
    ``inBorder``), and so are rays more than ``max_ray_angle_deg`` off the optical axis: a fisheye's
    normalised coordinates grow as ``tan(theta)`` and blow up towards 90 deg (VINS-Mono masks a
