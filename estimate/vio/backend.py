@@ -386,8 +386,8 @@ class VioBackend:
             self._add_board_view(graph, k, frame.t_ns)
             times[_board_key()] = frame.t_ns  # renewed: the window never marginalises the board
         try:
-            if self._qr_until_ns and frame.t_ns >= self._qr_until_ns:
-                new_slots = self._back_to_cholesky(graph, values, replaced, times)
+            if self._qr_until_ns and frame.t_ns >= self._qr_until_ns:  # a window in QR: Cholesky again
+                new_slots, _ = self._rebuild_cholesky_or_qr(graph, values, replaced, times, frame.t_ns)
             else:
                 new_slots = self._solve(graph, values, replaced, times)
         except RuntimeError as exc:  # GTSAM's IndeterminantLinearSystemException, among others
@@ -395,16 +395,10 @@ class VioBackend:
             if s.window_s is None:
                 return self._restart(frame, predicted, bias, still, why)
             try:
-                new_slots = self._rebuild(graph, values, replaced, times)
-                self._qr_until_ns = 0
+                new_slots, qr = self._rebuild_cholesky_or_qr(graph, values, replaced, times, frame.t_ns)
             except RuntimeError:
-                try:  # QR where Cholesky fails: slower, but it takes a system Cholesky calls indeterminate
-                    new_slots = self._rebuild(graph, values, replaced, times, "QR")
-                except RuntimeError:
-                    return self._restart(frame, predicted, bias, still, why)
-                self._qr_until_ns = frame.t_ns + int(s.window_s * 1e9)
-                why += " (solved by QR)"
-            self.rebuilds.append((int(frame.t_ns), why))
+                return self._restart(frame, predicted, bias, still, why)
+            self.rebuilds.append((int(frame.t_ns), why + (" (solved by QR)" if qr else "")))
         for (track, factor), slot in zip(added, new_slots[graph.size() - len(added):]):
             self._slots[track], self._factors[track] = slot, factor
         estimate = self._isam.calculateEstimate()
@@ -459,16 +453,19 @@ class VioBackend:
             self._factor_slots = self._isam.getFactors().size()
         return slots
 
-    def _back_to_cholesky(self, graph, values, replaced: list[int], times: dict[int, int]) -> list[int]:
-        """A window after a QR rebuild, its factors back in a Cholesky solver (a QR one costs more); the
-        QR solver goes on for another window if Cholesky still fails."""
+    def _rebuild_cholesky_or_qr(self, graph, values, replaced: list[int], times: dict[int, int],
+                                t_ns: int) -> tuple[list[int], bool]:
+        """:meth:`_rebuild` with Cholesky, else with QR (slower, but it takes a system Cholesky calls
+        indeterminate), which then runs for a window before the factors go back to a Cholesky solver;
+        ``(slots, whether QR took it)``. Raises RuntimeError when both fail."""
         try:
             slots = self._rebuild(graph, values, replaced, times)
             self._qr_until_ns = 0
+            return slots, False
         except RuntimeError:
             slots = self._rebuild(graph, values, replaced, times, "QR")
-            self._qr_until_ns += int(self.settings.window_s * 1e9)
-        return slots
+            self._qr_until_ns = t_ns + int(self.settings.window_s * 1e9)
+            return slots, True
 
     def _rebuild(self, graph, values, replaced: list[int], times: dict[int, int],
                  factorization: str = "CHOLESKY") -> list[int]:
