@@ -7,12 +7,17 @@ denoised the same way (:func:`calibrate.hmgt.denoise_fixation`):
 
 * ``proposed``: the hybrid model (:mod:`calibrate.hmgt`) with the eyeball centre the pinhole
   procedure measured;
+* ``proposed_one_plane``: the same from the middle depth's points alone (0.4 m): with the centre
+  measured, one plane is enough, which halves the calibration (seed-3's 114 s against 168 s);
 * ``joint``: ref. [9], the centre and the regression together (:func:`calibrate.hmgt_baselines.fit_joint`);
 * ``two_surfaces``: ref. [19] (:func:`calibrate.hmgt_baselines.fit_two_surfaces`).
 
 Each is measured on the test fixations at every depth by the scene angular error (seed-3 Eq. 26):
 per eye, where its line of sight meets the target's depth; and binocular, the lines' closest
-point. The recalibration: each later wearing's single target (fixated with the head turning)
+point. Twice: against the targets, as seed-3 measures in its lab (the subject's own fixation error
+included: ``fixation_sd_deg`` of scatter per point, a floor every method shares), and against where
+each eye actually looked (its true visual axis on the target's plane; for the binocular point, the
+closest point of both true axes), which only a simulation knows: the tracker's own error. The recalibration: each later wearing's single target (fixated with the head turning)
 recalibrates the subject's first-wearing model (:func:`calibrate.hmgt.recalibrate`), measured
 against that wearing's own primary calibration.
 """
@@ -28,7 +33,8 @@ from calibrate.hmgt_baselines import fit_joint, fit_two_surfaces
 from drivers.sim.hmgt_protocol import FixationSet, ProtocolSettings, Wearing, draw_wearings
 
 EYES = ("left", "right")
-METHODS = ("proposed", "joint", "two_surfaces")
+METHODS = ("proposed", "proposed_one_plane", "joint", "two_surfaces")
+BASELINES = ("joint", "two_surfaces")
 OUTLIER_DEG = 1.5
 
 
@@ -36,8 +42,10 @@ OUTLIER_DEG = 1.5
 class Scores:
     """Scene angular errors (deg) of one model on one wearing's test fixations at one depth."""
 
-    per_eye_deg: np.ndarray  # (N,) the mean of both eyes' per point
+    per_eye_deg: np.ndarray  # (N,) the mean of both eyes' per point, against the targets
     binocular_deg: np.ndarray  # (N,) NaN where the axes do not converge
+    per_eye_to_gaze_deg: np.ndarray  # (N,) as per_eye_deg, against where each eye looked
+    binocular_to_gaze_deg: np.ndarray  # (N,) against the closest point of the true axes
 
 
 @dataclass
@@ -83,7 +91,7 @@ def fit_method(method: str, w: Wearing, depths) -> dict:
     for eye in EYES:
         uv = np.concatenate([u for u, _ in data[eye]])
         P = np.concatenate([p for _, p in data[eye]])
-        if method == "proposed":
+        if method.startswith("proposed"):
             models[eye] = hmgt.fit_polynomial(_rays(w, eye, uv), w.measured_centres_m[eye], P,
                                               outlier_deg=OUTLIER_DEG).polynomial
         elif method == "joint":
@@ -94,26 +102,34 @@ def fit_method(method: str, w: Wearing, depths) -> dict:
 
 
 def _lines(method: str, model, w: Wearing, eye: str, uv: np.ndarray, centre: np.ndarray):
-    if method == "proposed":
+    if method.startswith("proposed"):
         return model.origin(centre), model.axes(_rays(w, eye, uv), centre)
     return model.lines(uv)
 
 
 def score(method: str, models: dict, w: Wearing, fixations: FixationSet, centres: dict) -> Scores:
-    """Scene angular errors of ``models`` on ``fixations`` (fixations either eye's denoising dropped: NaN)."""
+    """Scene angular errors of ``models`` on ``fixations`` (fixations either eye's denoising dropped: NaN), against
+    the targets and against where the eyes looked (module docstring)."""
     P = fixations.true_targets_m
     medians = {eye: _medians(fixations, eye) for eye in EYES}
     kept = medians["left"][1] & medians["right"][1]
-    per_eye, lines = [], {}
+    per_eye, to_gaze, lines, true_lines = [], [], {}, {}
     for eye in EYES:
         origins, axes = _lines(method, models[eye], w, eye, medians[eye][0][kept], centres[eye])
         lines[eye] = (np.broadcast_to(origins, axes.shape), axes)
         per_eye.append(hmgt.scene_angular_errors_deg(hmgt.point_at_depth(origins, axes, P[kept, 2]), P[kept]))
+        looked = fixations.fixated_m[eye][kept]
+        to_gaze.append(hmgt.scene_angular_errors_deg(hmgt.point_at_depth(origins, axes, looked[:, 2]), looked))
+        true_axes = looked - w.centres_m[eye]
+        true_lines[eye] = (np.broadcast_to(w.centres_m[eye], looked.shape),
+                           true_axes / np.linalg.norm(true_axes, axis=1, keepdims=True))
     points = _closest_points(lines["left"], lines["right"])
-    out_eye, out_bin = np.full(len(P), np.nan), np.full(len(P), np.nan)
-    out_eye[kept] = np.mean(per_eye, axis=0)
-    out_bin[kept] = hmgt.scene_angular_errors_deg(points, P[kept])
-    return Scores(out_eye, out_bin)
+    true_points = _closest_points(true_lines["left"], true_lines["right"])
+    out = [np.full(len(P), np.nan) for _ in range(4)]
+    out[0][kept], out[2][kept] = np.mean(per_eye, axis=0), np.mean(to_gaze, axis=0)
+    out[1][kept] = hmgt.scene_angular_errors_deg(points, P[kept])
+    out[3][kept] = hmgt.scene_angular_errors_deg(points, true_points)
+    return Scores(*out)
 
 
 def _closest_points(left, right) -> np.ndarray:
@@ -144,9 +160,10 @@ def run(settings: ProtocolSettings = ProtocolSettings(), calibration_depths_m=(0
     wearings = draw_wearings(settings)
     result = ComparisonResult(settings, tuple(calibration_depths_m), wearings, {m: [] for m in METHODS})
     first_models: dict[int, dict] = {}
+    one_plane = (sorted(settings.depths_m)[len(settings.depths_m) // 2],)
     for index, w in enumerate(wearings):
         for method in METHODS:
-            models = fit_method(method, w, calibration_depths_m)
+            models = fit_method(method, w, one_plane if method == "proposed_one_plane" else calibration_depths_m)
             centres = w.measured_centres_m
             result.scores[method].append({d: score(method, models, w, w.test[d], centres) for d in settings.depths_m})
             if method == "proposed" and w.wearing == 0:
@@ -169,28 +186,34 @@ def pooled(scores: list[dict[float, Scores]], depth: float, which: str = "per_ey
     return values[np.isfinite(values)]
 
 
+KINDS = ("per_eye_deg", "binocular_deg", "per_eye_to_gaze_deg", "binocular_to_gaze_deg")
+
+
 def summary(result: ComparisonResult) -> dict:
-    """The headline figures: mean and sd per method and depth (per eye and binocular), the ratio of the proposed
-    method to the best baseline, and the recalibration against the same wearings' primary calibration."""
+    """The headline figures: mean and sd per method and depth (per eye and binocular, against the targets and
+    against where the eyes looked), the ratio of the proposed method to the best baseline, and the recalibration
+    against the same wearings' primary calibration (both per eye, both references)."""
     out = {"depths_m": list(result.settings.depths_m), "calibration_depths_m": list(result.calibration_depths_m),
            "subjects": result.settings.subjects, "wearings": result.settings.wearings, "methods": {}}
     for method in METHODS:
         out["methods"][method] = {str(d): {kind: {"mean_deg": float(v.mean()), "sd_deg": float(v.std())}
-                                           for kind in ("per_eye_deg", "binocular_deg")
-                                           for v in [pooled(result.scores[method], d, kind)]}
+                                           for kind in KINDS for v in [pooled(result.scores[method], d, kind)]}
                                   for d in result.settings.depths_m}
-    out["ratio_to_best_baseline"] = {
-        str(d): float(pooled(result.scores["proposed"], d).mean()
-                      / min(pooled(result.scores[m], d).mean() for m in METHODS[1:]))
-        for d in result.settings.depths_m}
+    for key, kind in (("ratio_to_best_baseline", "per_eye_deg"), ("ratio_to_best_baseline_to_gaze",
+                                                                   "per_eye_to_gaze_deg")):
+        out[key] = {str(d): float(pooled(result.scores["proposed"], d, kind).mean()
+                                  / min(pooled(result.scores[m], d, kind).mean() for m in BASELINES))
+                    for d in result.settings.depths_m}
     if result.recalibrated:
         later = [i for i, _ in result.recalibrated]
         primary = [result.scores["proposed"][i] for i in later]
-        out["recalibration"] = {
-            str(d): {"recalibrated_deg": float(pooled([s for _, s in result.recalibrated], d).mean()),
-                     "primary_deg": float(pooled(primary, d).mean()),
-                     "not_recalibrated_deg": float(pooled([s for _, s in result.not_recalibrated], d).mean())}
-            for d in result.settings.depths_m}
-        for d, row in out["recalibration"].items():
-            row["ratio_to_primary"] = row["recalibrated_deg"] / row["primary_deg"]
+        for key, kind in (("recalibration", "per_eye_deg"), ("recalibration_to_gaze", "per_eye_to_gaze_deg")):
+            out[key] = {
+                str(d): {"recalibrated_deg": float(pooled([s for _, s in result.recalibrated], d, kind).mean()),
+                         "primary_deg": float(pooled(primary, d, kind).mean()),
+                         "not_recalibrated_deg": float(pooled([s for _, s in result.not_recalibrated], d,
+                                                              kind).mean())}
+                for d in result.settings.depths_m}
+            for row in out[key].values():
+                row["ratio_to_primary"] = row["recalibrated_deg"] / row["primary_deg"]
     return out

@@ -168,7 +168,7 @@ class HmgtScenario(Scenario):
     # (yaw and pitch up to recalibration_head_deg, a Lissajous figure) so the eyes sweep the field around it, as
     # in single-marker calibrations (Pupil Labs' "single marker" choreography); 0 keeps the head still
     recalibration_s: float = 6.0
-    recalibration_head_deg: float = 10.0
+    recalibration_head_deg: float = 20.0  # wide enough to pin the eye's shift along the camera (hmgt_comparison)
     validation_points_deg: tuple[tuple[float, float], ...] = ((-10.0, 10.0), (10.0, 10.0), (10.0, -10.0),
                                                               (-10.0, -10.0))
     test_points_deg: tuple[tuple[float, float], ...] = ((-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0))

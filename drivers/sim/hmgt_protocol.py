@@ -17,7 +17,7 @@ denoising to reduce. The eyeball centre the pinhole procedure measures is the tr
 ``eyeball_centre_sd_m`` per axis (what ``gazerig calibrate eyeball`` reaches on the simulated rig,
 tests/calibrate/test_eyeball.py), and the targets' positions carry the NDI's noise averaged over
 the fixation. The recalibration is one target at ``recalibration_depth_m`` fixated while the head
-turns about it (the eyes sweep yaw +-10, pitch +-8 deg), ``recalibration_frames`` frames.
+turns about it (the eyes sweep yaw +-20, pitch +-16 deg), ``recalibration_frames`` frames.
 
 Frames: everything is returned in the worn headset's scene camera frame (OpenCV axes), as the
 calibration sees it through Tracker-0; the planes are ``z = depth`` of the true union eyeball
@@ -60,7 +60,9 @@ class ProtocolSettings:
     eyeball_centre_sd_m: float = 0.0005
     target_noise_m: float = 0.00025 / np.sqrt(57)  # the NDI's 0.25 mm RMS averaged over the fixation
     recalibration_depth_m: float = 0.4
-    recalibration_deg: np.ndarray = field(default_factory=lambda: _grid(np.linspace(-10, 10, 5), (-8.0, 0.0, 8.0)))
+    # the eyes' sweep about the target while the head turns (drivers/sim/hmgt.py: yaw +-A, pitch +-0.8 A, A = 20):
+    # +-10 deg left the eye's shift along the camera loose, 1.35x primary instead of 1.2-1.25x
+    recalibration_deg: np.ndarray = field(default_factory=lambda: _grid(np.linspace(-20, 20, 5), (-16.0, 0.0, 16.0)))
     recalibration_frames: int = 20  # per direction: 300 frames, 5 s at 60 Hz
     slippage: Slippage = field(default_factory=Slippage)
     seed: int = 0
@@ -81,6 +83,9 @@ class FixationSet:
     targets_m: np.ndarray  # (N, 3) as measured (scene camera frame)
     true_targets_m: np.ndarray  # (N, 3)
     frames_px: dict[str, np.ndarray]  # eye -> (N, frames, 2)
+    # eye -> (N, 3): where the eye actually looked on the target's plane (its axis, off the target by the
+    # fixation's own error), the reference of the tracker's own error (rigs.hmgt_comparison)
+    fixated_m: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
@@ -105,7 +110,8 @@ def _observe(sc: ProtocolSettings, eye: EyeModel, geometry: HeadsetGeometry, ang
     mid = centres.mean(axis=0)
     T_scene_head = invert_transform(geometry.T_head_scene_cam)
     targets_head = np.array([mid + direction_head(*a) * depth / direction_head(*a)[2] for a in angles])
-    out = {}
+    out, fixated = {}, {}
+    true = transform_points(T_scene_head, targets_head)
     for i, side in enumerate(SIDES):
         axes = targets_head - centres[i]
         axes /= np.linalg.norm(axes, axis=1, keepdims=True)
@@ -119,9 +125,10 @@ def _observe(sc: ProtocolSettings, eye: EyeModel, geometry: HeadsetGeometry, ang
             off = (u >= sc.lost_share) & (u < sc.lost_share + sc.off_share)
             noisy[off] += rng.uniform(3.0, 15.0, (int(off.sum()), 1)) * _unit(rng.standard_normal((int(off.sum()), 2)))
         out[side] = noisy
-    true = transform_points(T_scene_head, targets_head)
+        centre, axes_scene = transform_points(T_scene_head, centres[i]), axes @ T_scene_head[:3, :3].T
+        fixated[side] = centre + ((true[:, 2] - centre[2]) / axes_scene[:, 2])[:, None] * axes_scene
     measured = true + sc.target_noise_m * rng.standard_normal(true.shape)
-    return FixationSet(np.asarray(angles, dtype=float), measured, true, out)
+    return FixationSet(np.asarray(angles, dtype=float), measured, true, out, fixated)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from drivers.sim.hmgt_protocol import ProtocolSettings, draw_wearings
-from rigs.hmgt_comparison import METHODS, pooled, run, summary
+from rigs.hmgt_comparison import BASELINES, METHODS, pooled, run, summary
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +39,8 @@ def test_every_method_is_scored_at_every_depth(result):
         assert len(proposed) >= 55 and 0.15 < proposed.mean() < 0.5
         assert pooled(result.scores["two_surfaces"], depth).mean() > 3 * proposed.mean()
         assert figures["ratio_to_best_baseline"][str(depth)] < 1.2
+        # with the eyeball centre measured one plane (0.4 m) does nearly as well at every depth, half the points
+        assert pooled(result.scores["proposed_one_plane"], depth).mean() < 1.15 * proposed.mean()
     assert set(figures["methods"]) == set(METHODS)
 
 
@@ -50,7 +52,7 @@ def test_without_the_subjects_scatter_the_hybrid_model_is_several_times_better_t
         # the 10-term polynomial of the 3D pupil ray fits the refracting eye to ~0.02 deg; the joint fit's 2D
         # quadratic of the image position leaves ~0.13 deg, the two surfaces ~1.8
         assert proposed < 0.05
-        assert proposed < 0.4 * min(pooled(clean.scores[m], depth).mean() for m in METHODS[1:])
+        assert proposed < 0.4 * min(pooled(clean.scores[m], depth).mean() for m in BASELINES)
 
 
 def test_the_single_target_recalibration_undoes_the_slip(result):
@@ -58,3 +60,20 @@ def test_the_single_target_recalibration_undoes_the_slip(result):
     for row in recalibration.values():
         assert row["not_recalibrated_deg"] > 3.0  # the slip, not recalibrated
         assert row["recalibrated_deg"] < 1.6 * row["primary_deg"]
+
+
+def test_the_trackers_own_error_is_measured_against_where_the_eyes_looked(result):
+    fixations, centre = result.wearings[0].test[0.4], result.wearings[0].centres_m["left"]
+    to_target, looked = fixations.true_targets_m - centre, fixations.fixated_m["left"] - centre
+    np.testing.assert_allclose(looked[:, 2] + centre[2], fixations.true_targets_m[:, 2])  # on the target's plane
+    off_deg = np.degrees(np.arccos(np.sum(to_target * looked, axis=1)
+                                   / np.linalg.norm(to_target, axis=1) / np.linalg.norm(looked, axis=1)))
+    assert 0.15 < np.sqrt(np.mean(off_deg ** 2)) < 0.45  # 0.2 deg per axis of the subject's scatter: ~0.28 RMS
+    figures = summary(result)
+    for depth in result.settings.depths_m:
+        # without the scatter every method's error falls, the proposed model's most (it is the bigger share of it)
+        for method in ("proposed", "joint"):
+            assert pooled(result.scores[method], depth, "per_eye_to_gaze_deg").mean() < \
+                0.7 * pooled(result.scores[method], depth).mean()
+        assert figures["ratio_to_best_baseline_to_gaze"][str(depth)] < figures["ratio_to_best_baseline"][str(depth)]
+        assert figures["recalibration_to_gaze"][str(depth)]["not_recalibrated_deg"] > 3.0
