@@ -101,24 +101,27 @@ def _edge_points(img: np.ndarray, centre: np.ndarray, threshold: float, iris_max
     v = centre[1] + np.outer(np.sin(theta), r)
     profile = map_coordinates(img, [v.ravel(), u.ravel()], order=1, mode="nearest").reshape(u.shape)
     gradient = np.gradient(profile, step, axis=1)
-    points = []
-    window, beyond = int(2.0 / step), int(3.0 / step)
-    for k in range(rays):
-        above = np.flatnonzero(profile[k] >= threshold)
-        if not len(above) or above[0] == 0:
-            continue
-        j0 = above[0]
-        lo, hi = max(j0 - window, 1), min(j0 + window, len(r) - 2)
-        j = lo + int(np.argmax(gradient[k, lo:hi + 1]))
-        outside = profile[k, min(j + beyond, len(r) - 1)]
-        if not threshold < outside < iris_max:
-            continue
-        g0, g1, g2 = gradient[k, j - 1:j + 2]
-        denominator = g0 - 2 * g1 + g2
-        offset = 0.5 * (g0 - g2) / denominator if denominator < 0 else 0.0  # the parabola's peak
-        radius = r[j] + step * float(np.clip(offset, -1.0, 1.0))
-        points.append((centre[0] + radius * np.cos(theta[k]), centre[1] + radius * np.sin(theta[k])))
-    return np.asarray(points, dtype=float).reshape(-1, 2)
+    window, beyond, n = int(2.0 / step), int(3.0 / step), len(r)
+    above = profile >= threshold
+    j0 = np.argmax(above, axis=1)  # the first sample at or above the threshold, per ray
+    ok = above.any(axis=1) & (j0 > 0)
+    # the steepest rise within +-2 px of that crossing
+    offsets = np.arange(-window, window + 1)
+    lo, hi = np.maximum(j0 - window, 1), np.minimum(j0 + window, n - 2)
+    candidates = j0[:, None] + offsets[None, :]
+    inside = (candidates >= lo[:, None]) & (candidates <= hi[:, None])
+    rows = np.arange(rays)[:, None]
+    g = np.where(inside, gradient[rows, np.clip(candidates, 0, n - 1)], -np.inf)
+    j = np.clip(candidates[np.arange(rays), np.argmax(g, axis=1)], 1, n - 2)
+    outside = profile[np.arange(rays), np.minimum(j + beyond, n - 1)]
+    ok &= (threshold < outside) & (outside < iris_max)
+    g0, g1, g2 = (gradient[np.arange(rays), j + d] for d in (-1, 0, 1))
+    denominator = g0 - 2 * g1 + g2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        offset = np.where(denominator < 0, 0.5 * (g0 - g2) / denominator, 0.0)  # the parabola's peak
+    radius = r[j] + step * np.clip(offset, -1.0, 1.0)
+    points = np.column_stack([centre[0] + radius * np.cos(theta), centre[1] + radius * np.sin(theta)])
+    return points[ok]
 
 
 def _ellipse_distance_px(points: np.ndarray, ellipse) -> np.ndarray:
@@ -152,12 +155,18 @@ def _outline_support(img: np.ndarray, ellipse, threshold: float, iris_max: float
     return float(np.mean((grey[:samples] < threshold) & (outside > threshold) & (outside < iris_max)))
 
 
-def _fit(points: np.ndarray, inlier_px: float, rng: np.random.Generator, iterations: int = 120):
-    """RANSAC over 5-point ellipse fits, then the fit to the best set's inliers."""
+def _fit(points: np.ndarray, inlier_px: float, rng: np.random.Generator, iterations: int = 120,
+         confidence: float = 0.999):
+    """RANSAC over 5-point ellipse fits, then the fit to the best set's inliers.
+
+    Adaptive: it stops once ``confidence`` that some sample was all inliers is reached for the best inlier share
+    ``w`` so far, after ``log(1 - confidence) / log(1 - w^5)`` samples (Hartley & Zisserman, "Multiple View
+    Geometry", 2nd ed., Eq. 4.18), ``iterations`` at most: a clear pupil (w ~ 1) needs a few, not 120."""
     import cv2
 
-    best = np.zeros(len(points), dtype=bool)
-    for _ in range(iterations):
+    best, needed, k = np.zeros(len(points), dtype=bool), iterations, 0
+    while k < min(iterations, needed):
+        k += 1
         sample = points[rng.choice(len(points), 5, replace=False)].astype(np.float32)
         try:
             ellipse = cv2.fitEllipse(sample)
@@ -168,6 +177,8 @@ def _fit(points: np.ndarray, inlier_px: float, rng: np.random.Generator, iterati
         inliers = _ellipse_distance_px(points, ellipse) < inlier_px
         if inliers.sum() > best.sum():
             best = inliers
+            all_inliers = (best.sum() / len(points)) ** 5
+            needed = 1 if all_inliers >= 1 else np.log(1 - confidence) / np.log(1 - all_inliers)
     if best.sum() < 5:
         return None, best
     ellipse = cv2.fitEllipse(points[best].astype(np.float32))

@@ -407,7 +407,7 @@ def render_eye_image(eye_model: EyeModel, side: str, visual_axis_head: Any,
                                                                    geometry.width_px)
 
 
-_LID_CURVE_M = 0.012  # the lid margin's radius of curvature seen from the front (chosen)
+LID_CURVE_M = 0.012  # the lid margin's radius of curvature seen from the front (chosen)
 _LASH_M, _LASH = 0.0006, 60.0  # the lash line's width and grey (darker than the iris, lighter than the pupil)
 
 
@@ -415,7 +415,7 @@ def _lid_grey(grey: np.ndarray, points_eye_head: np.ndarray, upper_lid_m: float)
     """Where the eye's surface (its hit points relative to the eyeball centre, head axes) lies above the lid
     margin, skin; within ``_LASH_M`` below the margin's edge, the lash line. Rays that miss the eye stay skin."""
     x, y = points_eye_head[:, 0], points_eye_head[:, 1]
-    margin = upper_lid_m - 0.5 * x ** 2 / _LID_CURVE_M
+    margin = upper_lid_m - 0.5 * x ** 2 / LID_CURVE_M
     above = np.nan_to_num(y - margin, nan=-1.0)
     return np.where(above > _LASH_M, _SKIN, np.where(above > 0.0, _LASH, grey))
 

@@ -29,8 +29,10 @@ towards the subject); NDI tools ``gaze_point`` (origin at the target's centre), 
 Modelling choices: the pinhole sits on the aligning eye's true visual axis ``pinhole_distance_m``
 from the eyeball centre, offset across the axis by a per-alignment Gaussian (the subject's
 alignment error), and follows the head's sway while held aligned. Off the head the headset is
-lifted 12 cm and the eye cameras see no eye; eye images have no lids, so a blink frame is blank
-lid grey and its pupil keypoint empty. Pupil keypoints are exact (:func:`~drivers.sim.eye_camera.
+lifted 12 cm and the eye cameras see no eye. The upper eyelids follow the eyes' pitch and sweep down
+in blinks, some of them partial (``eyelids``, :meth:`_World.upper_lids`); a pupil keypoint is
+empty once a lid covers half the pupil (an ideal detector's stand-in; the images are what
+a real detector on them must reject). Pupil keypoints are exact (:func:`~drivers.sim.eye_camera.
 pupil_centres_image`) on image frames, every third frame, in saccades and next to gaps, and linear
 in time between (spans of 33 ms: measured error < 0.05 px in the board phase's head turns, < 0.02
 px elsewhere, against 0.2 px detector noise). No marker occlusions; the arm follows its
@@ -49,24 +51,27 @@ from acquire import messages as m
 from acquire.errors import ConfigError
 from acquire.frames import invert_transform, make_transform, transform_points
 from drivers.sim.cameras import PinholeCamera
-from drivers.sim.eye_camera import SIDES, HeadsetGeometry, Slippage, pupil_centres_image, render_eye_image
+from drivers.sim.eye_camera import (LID_CURVE_M, SIDES, HeadsetGeometry, Slippage, pupil_centres_image,
+                                    render_eye_image)
 from drivers.sim.eyes import EyeModel, eye_centres_head
 from drivers.sim.fixations import Fixations, angle_deg, saccade_duration_s
 from drivers.sim.render import Chessboard, render_with_board, room_texture
 from drivers.sim.room import default_room
-from drivers.sim.scenario import (Scenario, SimulatedSession, StreamInfo, bursts, clocks_json, device_stamps_ns,
-                                  draw_clock, ground_truth_records, ns, sample_times)
+from drivers.sim.scenario import (Scenario, SimulatedSession, StreamInfo, burst_starts, clocks_json,
+                                  device_stamps_ns, draw_clock, ground_truth_records, ns, sample_times)
 from drivers.sim.trajectory import HeadTrajectory, head_turns, minimum_jerk, natural_sway
 
 DEVICES = ("eye_left", "eye_right", "scene", "trackers", "robot")
 NDI_BODIES = ("tracker0", "tracker1", "pinhole", "gaze_point")
 _LIFT_HEAD_M = np.array([0.0, 0.12, 0.03])  # how far the headset is off the head mid-reseat (chosen)
 _LID_GREY, _OFF_HEAD_GREY = 150.0, 60.0  # a closed lid (the renderer's skin grey); no eye in view
+_LID_RADIUS_M = 0.012  # the upper lid rides the eyeball's sphere (chosen: the globe's ~12 mm)
+_LID_CLOSED_M = -0.013  # the lid's margin in a full blink: below the cornea whatever the gaze
 # every float parameter is finite and > 0, but these may be 0
 _MAY_BE_ZERO = ("head_axes_s", "sway_m", "sway_deg", "board_yaw_deg", "board_pitch_deg", "pinhole_alignment_sd_m",
                 "saccade_latency_s", "target_plane_m", "recalibration_head_deg", "slippage_translation_sd_m",
                 "slippage_rotation_sd_deg", "pupil_noise_px", "eye_image_noise_sd", "blink_rate_per_min", "ndi_noise_m",
-                "ndi_noise_deg", "robot_noise_m")
+                "partial_blink_share", "ndi_noise_deg", "robot_noise_m")
 
 
 def _rot(x_hint, z) -> np.ndarray:
@@ -177,7 +182,14 @@ class HmgtScenario(Scenario):
     pupil_noise_px: float = 0.2  # sd per axis of the detector's pupil centre (chosen)
     eye_image_noise_sd: float = 2.0  # grey levels of sensor noise
     blink_rate_per_min: float = 17.0  # GlassesErrorModel's: Bentivoglio et al. 1997, Poisson onsets
-    blink_s: float = 0.15
+    blink_s: float = 0.15  # the lid's sweep down (the first third) and back up
+    # the upper eyelids (drivers.sim.eye_camera.render_eye_image's upper_lid_m): upper_lid_open_m above the
+    # eyeball centre with the eye looking ahead, riding the eyeball's 12 mm sphere with the eye's pitch (the upper
+    # lid follows vertical gaze: Becker & Fuchs 1988, J. Neurophysiol. 60:1227); partial_blink_share of the blinks
+    # stop part way down (30-80 % of the way, a modelling choice); eyelids False: none drawn, a blink blanks
+    eyelids: bool = True
+    upper_lid_open_m: float = 0.0045
+    partial_blink_share: float = 0.3
     ndi_rate_hz: float = 60.0  # Polaris Spectra / Vega ST frame rate
     ndi_noise_m: float = 0.00025  # 3D RMS: Polaris Vicra user guide App. A (Vega datasheet: 0.12 mm)
     ndi_noise_deg: float = 0.05  # 3D RMS (chosen)
@@ -199,6 +211,9 @@ class HmgtScenario(Scenario):
             if getattr(self, name) < self.saccade_latency_s + 0.3:
                 raise ConfigError(f"{name}: at least saccade_latency_s + 0.3 s = {self.saccade_latency_s + 0.3} s "
                                   f"so the eyes settle on the target, got {getattr(self, name)!r}")
+        if self.partial_blink_share > 1 or not 0 < self.upper_lid_open_m < _LID_RADIUS_M:
+            raise ConfigError(f"partial_blink_share: a share in [0, 1], got {self.partial_blink_share!r}; "
+                              f"upper_lid_open_m: in (0, {_LID_RADIUS_M}) m, got {self.upper_lid_open_m!r}")
         ratio = self.eye_camera_rate_hz / self.eye_image_rate_hz
         if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
             raise ConfigError(f"eye_image_rate_hz: must divide eye_camera_rate_hz = {self.eye_camera_rate_hz} "
@@ -440,14 +455,15 @@ class _World:
         t = sample_times(0.0, self.duration_s, sc.eye_camera_rate_hz)
         ratio = int(round(sc.eye_camera_rate_hz / sc.eye_image_rate_hz))
         axes = self.visual_axes_head(t)
-        blink = bursts(t, sc.blink_rate_per_min / 60.0, sc.blink_s, rng_blinks)
+        closure = self.blink_closure(t, rng_blinks)
+        lids, covered = self.upper_lids(axes, closure)
         worn, slipped = (t < self.reseat[0]) | (t >= self.reseat[1]), (t >= self.reseat[1]).astype(int)
         records = []
         for i, side in enumerate(SIDES):
             device, frame = f"eye_{side}", f"eye_cam_{side}"
             records.append((ns(0.0), f"/{device}/calibration", m.CameraCalibration(
                 ns(0.0), frame, g.width_px, g.height_px, "plumb_bob", (0.0,) * 5, tuple(g.K.ravel().tolist()))))
-            uv = self._pupil_uv(side, axes[:, i], slipped, worn & ~blink, self.fixations.in_saccade(t), ratio)
+            uv = self._pupil_uv(side, axes[:, i], slipped, worn & ~covered[:, i], self.fixations.in_saccade(t), ratio)
             uv += sc.pupil_noise_px * rng.standard_normal(uv.shape)
             for k, ts in enumerate(device_stamps_ns(clocks[device], t, jitter)):
                 ok = bool(np.isfinite(uv[k, 0]))
@@ -455,10 +471,42 @@ class _World:
                     ns(t[k]), int(ts), frame, [0] if ok else [], uv[k:k + 1] if ok else np.zeros((0, 2)),
                     labels=("pupil",) if ok else ())))
                 if k % ratio == 0:
-                    pixels = self._eye_image(side, axes[k, i], slipped[k], worn[k], blink[k], rng)
+                    pixels = self._eye_image(side, axes[k, i], slipped[k], worn[k], lids[k, i], covered[k, i], rng)
                     records.append((ns(t[k]), f"/{device}/image", m.Image(ns(t[k]), int(ts), frame,
                                                                           m.PixelEncoding.MONO8, pixels)))
         return records
+
+    def blink_closure(self, t: np.ndarray, rng_blinks: np.random.Generator) -> np.ndarray:
+        """(N,) how far down each blink has brought the upper lids, 0 open to 1 closed: both eyes together,
+        minimum-jerk down over the first third of ``blink_s`` and up over the rest; a partial blink stops part way."""
+        sc = self.sc
+        starts = burst_starts(t, sc.blink_rate_per_min / 60.0, sc.blink_s, rng_blinks)
+        depth = np.where(rng_blinks.random(len(starts)) < sc.partial_blink_share,
+                         rng_blinks.uniform(0.3, 0.8, len(starts)), 1.0)
+        closure = np.zeros(len(t))
+        for start, d in zip(starts, depth):
+            tau = (t - start) / sc.blink_s
+            k = np.flatnonzero((tau >= 0) & (tau < 1))
+            down = minimum_jerk(np.clip(tau[k] * 3.0, 0.0, 1.0))
+            up = 1.0 - minimum_jerk(np.clip((tau[k] - 1.0 / 3.0) * 1.5, 0.0, 1.0))
+            closure[k] = np.maximum(closure[k], d * np.where(tau[k] < 1.0 / 3.0, down, up))
+        return closure
+
+    def upper_lids(self, axes: np.ndarray, closure: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(lids (N, 2), covered (N, 2))``: each upper lid's margin height above its eyeball centre (m, head
+        frame; NaN without eyelids) and whether it covers half the pupil, where the pupil keypoint (an ideal
+        detector's) is lost. Open, the margin rides the lid's sphere with the eye's pitch; a blink takes it down
+        towards ``_LID_CLOSED_M`` by ``closure``."""
+        sc, eye = self.sc, self.eye_model
+        if not sc.eyelids:
+            lids = np.full(axes.shape[:2], np.nan)
+            return lids, np.repeat((closure > 0)[:, None], 2, axis=1)
+        pitch = np.arcsin(np.clip(axes[..., 1], -1.0, 1.0))
+        open_m = _LID_RADIUS_M * np.sin(np.arcsin(sc.upper_lid_open_m / _LID_RADIUS_M) + pitch)
+        lids = open_m - closure[:, None] * (open_m - _LID_CLOSED_M)
+        pupil = eye.eyeball_radius_m * axes  # the pupil's centre, near enough along the visual axis
+        margin = lids - 0.5 * pupil[..., 0] ** 2 / LID_CURVE_M  # the margin's curve, as the renderer draws it
+        return lids, margin < pupil[..., 1]  # the lid past the pupil's centre
 
     def _pupil_uv(self, side, axes, which, valid, saccade, ratio) -> np.ndarray:
         """(N, 2) apparent pupil centres, NaN where invalid: exact on image frames, every 3rd frame, in and
@@ -475,9 +523,12 @@ class _World:
             uv[fill] = np.column_stack([np.interp(k[fill], k[known], uv[known, c]) for c in (0, 1)])
         return uv
 
-    def _eye_image(self, side, axis, which, worn, blink, rng) -> np.ndarray:
+    def _eye_image(self, side, axis, which, worn, lid_m, covered, rng) -> np.ndarray:
         geometry = self.geometries[which]
-        if worn and not blink:
+        if worn and np.isfinite(lid_m):
+            return render_eye_image(self.eye_model, side, axis, geometry, rng, noise_sd=self.sc.eye_image_noise_sd,
+                                    upper_lid_m=float(lid_m))
+        if worn and not covered:
             return render_eye_image(self.eye_model, side, axis, geometry, rng, noise_sd=self.sc.eye_image_noise_sd)
         grey = (_LID_GREY if worn else _OFF_HEAD_GREY) + self.sc.eye_image_noise_sd * rng.standard_normal(
             (geometry.height_px, geometry.width_px))

@@ -113,15 +113,19 @@ def device_stamps_ns(clock: ClockModel, t_s: np.ndarray, rng: np.random.Generato
     return clock.device_times_ns(np.round(np.asarray(t_s) * 1e9).astype(np.int64), rng)
 
 
-def bursts(t_s: np.ndarray, rate_per_s: float, duration_s: float, rng: np.random.Generator) -> np.ndarray:
-    """Which of the times ``t_s`` fall in a burst: bursts start as a Poisson process of ``rate_per_s``."""
+def burst_starts(t_s: np.ndarray, rate_per_s: float, duration_s: float, rng: np.random.Generator) -> np.ndarray:
+    """When bursts of ``duration_s`` touching the times ``t_s`` start: a Poisson process of ``rate_per_s``."""
     if len(t_s) == 0 or rate_per_s <= 0:
-        return np.zeros(len(t_s), dtype=bool)
+        return np.zeros(0)
     span = t_s[-1] - t_s[0] + duration_s
     starts = t_s[0] - duration_s + np.cumsum(rng.exponential(1.0 / rate_per_s, int(span * rate_per_s * 3) + 10))
-    starts = starts[starts < t_s[-1]]
+    return starts[starts < t_s[-1]]
+
+
+def bursts(t_s: np.ndarray, rate_per_s: float, duration_s: float, rng: np.random.Generator) -> np.ndarray:
+    """Which of the times ``t_s`` fall in a burst: bursts start as a Poisson process of ``rate_per_s``."""
     inside = np.zeros(len(t_s), dtype=bool)
-    for start in starts:
+    for start in burst_starts(t_s, rate_per_s, duration_s, rng):
         inside |= (t_s >= start) & (t_s < start + duration_s)
     return inside
 

@@ -2,7 +2,8 @@
 
 The session (drivers/sim/hmgt.py, cut short): the eyeball-centre alignments, a 4 x 4 calibration grid over
 yaw +-30 and pitch -30..25 deg, 4 validation points, the headset taken off and put back (a drawn slip), one
-recalibration target fixated while the head turns about it, and 4 test points. The eyeball centres come
+recalibration target fixated while the head turns about it, and 4 test points; 5 Hz of eye images (with
+eyelids and blinks) beside the 60 Hz pupil keypoints. The eyeball centres come
 from the log (gazerig calibrate eyeball); the scene camera on Tracker-0 and the eye cameras on the headset
 from the simulation's ground truth (the tracker chain has its own tests, and the eye cameras' poses are the
 headset's drawing).
@@ -24,7 +25,7 @@ description: hmgt_6d cut down for the gaze calibration tests
 parameters:
   board_s: 1.0
   scene_rate_hz: 0.5
-  eye_image_rate_hz: 1.0
+  eye_image_rate_hz: 5.0
   head_axes_s: 0.0
   move_s: 0.5
   dwell_s: 1.2
@@ -203,3 +204,28 @@ def test_the_replay_estimator_gives_each_eyes_axis_and_the_gaze_point(session, t
     off = (t > off_a) & (t < off_b)
     assert off.any() and not valid[off].any()
     assert {g.reason for _, g in gaze if not g.valid} >= {"no pupil in the left and right eye camera"}
+
+
+def test_the_calibration_from_the_pupils_detected_in_the_eye_images(session, tmp_path, capsys):
+    """The eye images through the pupil estimator (lids, blinks), then both procedures from those pupils alone."""
+    from acquire.log_reader import LogReader
+
+    pupils, primary, recalibrated = tmp_path / "pupils.mcap", tmp_path / "primary.yaml", tmp_path / "recal.yaml"
+    assert main(["replay", str(session["log"]), "--estimator", "pupil", "--out", str(pupils)]) == 0
+    with LogReader(pupils) as reader:
+        counts = [r.message for r in reader.records(["/log"])]
+        detected = {eye: sum(len(r.ids) > 0 for r in reader.records([f"/eye_{eye}/pupil_detected"]))
+                    for eye in ("left", "right")}
+    assert len(counts) == 2 and all("under an eyelid" in line for line in counts)
+    assert min(detected.values()) > 0.8 * 5 * DURATION_S * 0.9  # all but blinks, saccades and the reseat
+    options = ("--pupils", str(pupils), "--pupil-topic", "pupil_detected")
+    assert _calibrate(session, primary, "--validation-points", "4", *options) == 0
+    doc = read_calibration(primary)
+    assert doc["inputs"]["pupils_log"] == str(pupils)
+    # ~3 detected frames a fixation at 5 Hz instead of ~40 keypoints: a few tenths of a degree
+    assert doc["residuals"]["validation"]["mean_deg"] < 1.0
+    capsys.readouterr()
+    assert main(["calibrate", "hmgt-recalibrate", str(session["log"]), "--from", str(primary), *options,
+                 "--out", str(recalibrated)]) == 0
+    test = read_calibration(recalibrated)["residuals"]
+    assert test["test_before"]["mean_deg"] > 3.0 and test["test"]["mean_deg"] < 1.0

@@ -19,6 +19,7 @@ from drivers.sim.hmgt import HmgtScenario, direction_head
 from drivers.sim.render import Chessboard
 from drivers.sim.scenario import EPOCH_NS
 from drivers.sim.twin import SimLabDevice, SimLabSettings
+from estimate.pupil import detect_pupil as estimate_pupil
 
 # The whole protocol in 34 s: one eye's alignments, 4 s of nodding and shaking, short dwells, few eye images
 # (they cost ~30 ms each).
@@ -84,18 +85,38 @@ def test_the_protocol_runs_its_phases_in_order(session):
 def test_pupil_keypoints_agree_with_the_pupil_detected_in_the_eye_images(session):
     for side in ("left", "right"):
         pupils = _by_time(session, f"/eye_{side}/pupil")
-        errors, blank = [], 0
+        errors, blank, confident = [], 0, 0
         for image in _topic(session, f"/eye_{side}/image"):
             found, keypoint = detect_pupil(image.pixels), pupils[image.t_ns]
             assert keypoint.ts_device_ns == image.ts_device_ns  # the same frame
-            if len(keypoint.ids) == 0:  # a blink or the headset off: no pupil in the image either
-                assert found is None
+            if len(keypoint.ids) == 0:  # a blink or the headset off: no pupil in the image, or half under a lid
+                confident += found is not None and not estimate_pupil(image.pixels).occluded
                 blank += 1
                 continue
             errors.append(np.linalg.norm(found[0] - keypoint.uv_px[0]))
-        assert blank >= 4  # the reseat's frames at least
+        assert blank >= 4 and confident <= 1  # the reseat's frames at least; a lid at half the pupil is borderline
         assert len(errors) >= 40
         assert np.max(errors) < 1.0 and np.median(errors) < 0.4  # pupil_noise_px = 0.2 plus the detector's own
+
+
+def test_the_upper_lids_cover_the_pupil_in_blinks_and_the_detector_rejects_those_frames():
+    """20 Hz eye images through blinks (some partial): where the lid hides the pupil the keypoint is empty and the
+    detector (estimate.pupil) finds nothing or a low-confidence fit; open, it finds the keypoint's pupil."""
+    sc = dataclasses.replace(SHORT, board_s=0.5, eye_image_rate_hz=20.0, blink_rate_per_min=100.0, blink_s=0.3,
+                             partial_blink_share=0.5)
+    session = generate_session(sc, seed=4, duration_s=4.0)
+    pupils, images = _by_time(session, "/eye_left/pupil"), _topic(session, "/eye_left/image")
+    hidden, rejected, partly, errors = 0, 0, 0, []
+    for image in images:
+        found, keypoint = estimate_pupil(image.pixels), pupils[image.t_ns]
+        if len(keypoint.ids) == 0:
+            hidden += 1
+            rejected += found is None or found.occluded
+            partly += found is not None and found.occluded  # part of the pupil in view, under the lid
+        elif found is not None and not found.occluded:
+            errors.append(np.linalg.norm(found.centre_uv_px - keypoint.uv_px[0]))
+    assert hidden >= 8 and rejected >= 0.85 * hidden and partly >= 2
+    assert len(errors) >= 0.95 * (len(images) - hidden) and np.median(errors) < 0.4
 
 
 def test_visual_axes_through_pinhole_and_target_meet_at_the_eyeball_centre(session):
