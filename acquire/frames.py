@@ -194,6 +194,25 @@ def transform_from_pos_quat(p_m: Any, quat_xyzw: Any) -> np.ndarray:
     return make_transform(Rotation.from_quat(q), _check_vector3(p_m, "p_m"))
 
 
+def transforms_from_pos_quat(p_m: Any, quat_xyzw: Any) -> np.ndarray:
+    """(N, 4, 4) transforms from positions (N, 3) in metres and unit scalar-last quaternions (N, 4) at once:
+    :func:`transform_from_pos_quat` for a whole track, with the same checks."""
+    P, Q = _as_float_array(p_m, "p_m"), _as_float_array(quat_xyzw, "quat_xyzw")
+    if P.ndim != 2 or P.shape[1] != 3 or Q.shape != (len(P), 4):
+        raise FrameError(f"p_m (N, 3) and quat_xyzw (N, 4) must pair up, got shapes {P.shape} and {Q.shape}")
+    if not (np.isfinite(P).all() and np.isfinite(Q).all()):
+        raise FrameError("p_m and quat_xyzw must be finite")
+    norm = np.linalg.norm(Q, axis=1)
+    if (bad := np.flatnonzero(np.abs(norm - 1.0) > QUAT_NORM_TOL)).size:
+        raise FrameError(f"quat_xyzw[{bad[0]}] = {Q[bad[0]].tolist()} has norm {norm[bad[0]]:.9g}, not 1 (tolerance "
+                         f"{QUAT_NORM_TOL:g}); normalise it (q / |q|) and check it is scalar-last [x, y, z, w]")
+    T = np.tile(np.eye(4), (len(P), 1, 1))
+    if len(P):
+        T[:, :3, :3] = Rotation.from_quat(Q).as_matrix()
+    T[:, :3, 3] = P
+    return T
+
+
 def pos_quat_from_transform(T: Any) -> tuple[np.ndarray, np.ndarray]:
     """Split a transform into ``(p_m, quat_xyzw)``.
 

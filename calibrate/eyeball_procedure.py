@@ -51,7 +51,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from acquire.errors import CalibrationError, ConfigError
-from acquire.frames import invert_transforms, make_transform, transform_from_pos_quat
+from acquire.frames import invert_transforms, make_transform, transforms_from_pos_quat
 from calibrate.eyeball import (EyeballFrame, LineIntersection, RotationAxis, error_region, eyeball_frame,
                                intersect_lines, max_pair_angle_deg, rotation_axis)
 from calibrate.files import calibration_document, transform_entry, write_calibration
@@ -120,20 +120,22 @@ class EyeballResult:
 def _poses(reader, topic: str) -> tuple[np.ndarray, np.ndarray]:
     from acquire.messages import TrackedPose
 
-    t, T = [], []
+    t, positions, quats = [], [], []
     for msg in reader.messages([topic]):
         record = msg.record
         if not isinstance(record, TrackedPose):
             raise ConfigError(f"{reader.path}: {topic} holds {msg.schema_name} records, not TrackedPose")
         if record.tracking_valid and np.isfinite(record.position_m).all():
             t.append(msg.log_time_ns)
-            T.append(transform_from_pos_quat(record.position_m, record.quat_xyzw))
+            positions.append(record.position_m)
+            quats.append(record.quat_xyzw)
+    T = transforms_from_pos_quat(np.reshape(positions, (-1, 3)), np.reshape(quats, (-1, 4)))
     if len(t) < 2:
         raise CalibrationError(f"{reader.path}: {len(t)} valid poses on {topic}; record the tool tracked "
                                f"through the alignments (or name its topic)")
     t = np.asarray(t, dtype=np.int64)
     order = np.argsort(t, kind="stable")
-    t, T = t[order], np.asarray(T)[order]
+    t, T = t[order], T[order]
     keep = np.concatenate([[True], np.diff(t) > 0])
     return t[keep], T[keep]
 

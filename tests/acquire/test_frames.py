@@ -20,6 +20,7 @@ from acquire.frames import (
     pos_quat_from_transform,
     transform_from_dict,
     transform_from_pos_quat,
+    transforms_from_pos_quat,
     transform_points,
     transform_to_dict,
 )
@@ -415,3 +416,17 @@ def test_invert_transforms_matches_one_by_one():
     np.testing.assert_allclose(invert_transforms(stack), np.stack([invert_transform(T) for T in stack]), atol=1e-12)
     with pytest.raises(FrameError, match=r"\(N, 4, 4\)"):
         invert_transforms(np.eye(4))
+
+
+def test_a_track_of_positions_and_quaternions_becomes_transforms_at_once():
+    rng = np.random.default_rng(7)
+    quats = Rotation.random(5, random_state=1).as_quat()
+    positions = rng.normal(size=(5, 3))
+    T = transforms_from_pos_quat(positions, quats)
+    for k in range(5):
+        np.testing.assert_allclose(T[k], transform_from_pos_quat(positions[k], quats[k]), atol=1e-12)
+    assert transforms_from_pos_quat(np.zeros((0, 3)), np.zeros((0, 4))).shape == (0, 4, 4)
+    with pytest.raises(FrameError, match=r"quat_xyzw\[2\] .* not 1"):
+        transforms_from_pos_quat(positions, np.vstack([quats[:2], 2 * quats[2:3], quats[3:]]))
+    with pytest.raises(FrameError, match="must pair up"):
+        transforms_from_pos_quat(positions, quats[:4])
