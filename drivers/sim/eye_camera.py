@@ -393,14 +393,19 @@ def render_eye_image(eye_model: EyeModel, side: str, visual_axis_head: Any,
     T_eye_cam = _T_eye_eye_cam(eye_model, side, visual_axis_head, geometry)
     u, v = np.meshgrid(np.arange(geometry.width_px), np.arange(geometry.height_px))
     d = _pixel_rays_cam(geometry, np.column_stack([u.ravel(), v.ravel()])) @ T_eye_cam[:3, :3].T
-    hits = _trace(T_eye_cam[:3, 3], d, lay)
-    grey = hits.grey
+    # only the rays that come near the eye are traced (a tenth of them): the rest see skin whatever they pass
+    bound_m = 1.01 * max(lay.sclera_radius_m, lay.apex_z_m)
+    near = np.flatnonzero(np.isfinite(_ray_sphere(T_eye_cam[:3, 3], d, np.zeros(3), bound_m)))
+    hits = _trace(T_eye_cam[:3, 3], d[near], lay)
+    grey_near = hits.grey
     if glints:
-        grey = np.maximum(grey, _glint_grey(hits, d, T_eye_cam, geometry))
+        grey_near = np.maximum(grey_near, _glint_grey(hits, d[near], T_eye_cam, geometry))
     if upper_lid_m is not None:
         lid = _number_in(upper_lid_m, "upper_lid_m", -0.02, 0.02, "m")
         T_head_eye = _T_head_eye(eye_model, side, visual_axis_head)
-        grey = _lid_grey(grey, hits.point @ T_head_eye[:3, :3].T, lid)
+        grey_near = _lid_grey(grey_near, hits.point @ T_head_eye[:3, :3].T, lid)
+    grey = np.full(len(d), _SKIN)
+    grey[near] = grey_near
     if rng is not None and noise_sd > 0:
         grey = grey + _check_rng(rng).normal(0.0, noise_sd, grey.shape)
     return np.clip(np.rint(grey), 0, 255).astype(np.uint8).reshape(geometry.height_px,
