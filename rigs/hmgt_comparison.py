@@ -17,9 +17,11 @@ per eye, where its line of sight meets the target's depth; and binocular, the li
 point. Twice: against the targets, as seed-3 measures in its lab (the subject's own fixation error
 included: ``fixation_sd_deg`` of scatter per point, a floor every method shares), and against where
 each eye actually looked (its true visual axis on the target's plane; for the binocular point, the
-closest point of both true axes), which only a simulation knows: the tracker's own error. The recalibration: each later wearing's single target (fixated with the head turning)
-recalibrates the subject's first-wearing model (:func:`calibrate.hmgt.recalibrate`), measured
-against that wearing's own primary calibration.
+closest point of both true axes), which only a simulation knows: the tracker's own error.
+
+The recalibration: each later wearing's single target (fixated with the head turning) recalibrates
+the subject's first-wearing model (:func:`calibrate.hmgt.recalibrate`), measured against that
+wearing's own primary calibration.
 """
 
 from __future__ import annotations
