@@ -30,6 +30,7 @@ bench: setup
 	$(BIN)/python benchmarks/vio_sim.py
 	$(BIN)/python benchmarks/gaze_refine.py
 	$(BIN)/python benchmarks/hmgt_comparison.py
+	$(BIN)/python benchmarks/pupil_detect.py
 
 setup: system-deps $(VENV)/.installed
 
