@@ -123,16 +123,26 @@ class EyeShift:
     shift_m: np.ndarray
     camera_centre_m: np.ndarray
     pupil_radius_m: float = 0.01155
+    # True: the pupil imaged through calibrate.cornea's refracting cornea, whose apparent pupil moves with the
+    # angle the camera views the eye from (the shift changes it); False: a fixed apparent pupil on the sphere
+    refracting: bool = False
 
     def unshifted(self, V_pc: np.ndarray, E: np.ndarray) -> np.ndarray:
         """The pupil directions the camera saw before the eye moved: each ray ``c + s V`` meets the pupil's
         sphere about the moved centre ``E + shift`` at ``p`` (its first crossing, or its closest approach when it
-        grazes past), and the same eye pose before the shift put the pupil at ``p - shift``."""
+        grazes past), and the same eye pose before the shift put the pupil at ``p - shift``. Refracting: the
+        eye's optical axis that shows its pupil along ``V`` (from ``p``'s), then the ray that shows the same eye
+        pose at ``E`` (:mod:`calibrate.cornea`)."""
         c, centre = self.camera_centre_m, E + self.shift_m
         oc = c - centre
         b = V_pc @ oc
         s = -b - np.sqrt(np.maximum(b * b - (oc @ oc - self.pupil_radius_m ** 2), 0.0))
-        return _unit(c + s[:, None] * V_pc - self.shift_m - c)
+        p = c + s[:, None] * V_pc
+        if not self.refracting:
+            return _unit(p - self.shift_m - c)
+        from calibrate import cornea
+
+        return cornea.camera_rays(c, E, cornea.optical_axes(c, V_pc, centre, _unit(p - centre)))
 
 
 @dataclass(frozen=True)
@@ -271,7 +281,7 @@ def _recalibration_input(V_pc, E, targets) -> tuple[np.ndarray, np.ndarray, np.n
 
 
 def recalibrate(poly: GazePolynomial, V_pc, E, targets, *, eye_camera_centre=None, rotation_prior: float = 1e-3,
-                coefficient_prior: float = 1.0, shift_prior: float = 1e-3) -> Recalibration:
+                coefficient_prior: float = 1.0, shift_prior: float = 1e-3, refraction: bool = True) -> Recalibration:
     """The model after the headset slipped, from the frames of one (or a few) fixations (seed-3 §2.6, Eq. 25).
 
     A slip moves the headset on the head. Turning it about the eyeball centre changes almost nothing the
@@ -285,7 +295,8 @@ def recalibrate(poly: GazePolynomial, V_pc, E, targets, *, eye_camera_centre=Non
 
     * with ``eye_camera_centre`` (the eye camera's centre in the scene camera's frame, from ``T_sc_ec``):
       the shift ``tau`` itself (:class:`EyeShift`), the new eyeball frame's origin ``E + tau``, by LM from
-      ``tau = 0``; ``beta`` is kept;
+      ``tau = 0`` with a fixed apparent pupil, then (``refraction``) through a refracting cornea
+      (:mod:`calibrate.cornea`: 1.08-1.15x of primary where the fixed pupil leaves 1.20-1.26x); ``beta`` is kept;
     * without it, Eq. 25's ``V_r`` and ``beta_1``: the shift approximated by a turn ``V_r`` of the pupil rays
       about the camera, ``V_gaze = beta_1 psi(R(V_r) V_pc)``, by LM from the old model.
 
@@ -308,6 +319,16 @@ def recalibrate(poly: GazePolynomial, V_pc, E, targets, *, eye_camera_centre=Non
         tau0 = poly.eye_shift.shift_m if poly.eye_shift is not None else np.zeros(3)  # the shift is the total one
         tau = least_squares(shift_residuals, tau0, method="lm", xtol=1e-12, ftol=1e-12).x
         new = replace(poly, eye_shift=EyeShift(tau, c))
+        if refraction:
+            # from the fixed-pupil shift, refined through the refracting cornea (its Newton solves make the
+            # residuals smooth only to ~1e-10: differences of 1e-4 of the shift)
+            def refracted_residuals(tau: np.ndarray) -> np.ndarray:
+                model = replace(poly, eye_shift=EyeShift(tau, c, refracting=True))
+                chords = np.nan_to_num(model.axes(V, e) - _unit(p - (e + tau)), nan=0.0).ravel()
+                return np.concatenate([chords, shift_prior * tau / 1e-3])
+
+            tau = least_squares(refracted_residuals, tau, method="lm", xtol=1e-10, ftol=1e-10, diff_step=1e-4).x
+            new = replace(poly, eye_shift=EyeShift(tau, c, refracting=True))
     else:
         T, beta = target_directions(poly.origin(e), p), np.asarray(poly.beta, dtype=float)
 

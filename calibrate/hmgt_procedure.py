@@ -349,7 +349,8 @@ def _eye_values(model: hmgt.GazePolynomial, headset: Headset, eye: str) -> dict:
             "R_scene_cam_eye_cam": headset.R_scene_cam_eye_cam[eye].ravel(),
             "eye_camera_centre_m": headset.eye_camera_centres_m[eye],
             "eye_shift_m": shift.shift_m if shift is not None else None,
-            "pupil_radius_m": shift.pupil_radius_m if shift is not None else None}
+            "pupil_radius_m": shift.pupil_radius_m if shift is not None else None,
+            "eye_shift_refracting": shift.refracting if shift is not None else None}
 
 
 def headset_from_values(values: dict, where: str) -> Headset:
@@ -400,7 +401,7 @@ def _model(eye: dict) -> hmgt.GazePolynomial:
     if eye.get("eye_shift_m") is not None:
         shift = hmgt.EyeShift(np.asarray(eye["eye_shift_m"], dtype=float).reshape(3),
                               np.asarray(eye["eye_camera_centre_m"], dtype=float).reshape(3),
-                              float(eye["pupil_radius_m"]))
+                              float(eye["pupil_radius_m"]), bool(eye.get("eye_shift_refracting", False)))
     return hmgt.GazePolynomial(np.asarray(eye["beta"], dtype=float).reshape(3, 10),
                                np.asarray(eye["rotation_vector"], dtype=float).reshape(3), shift)
 
