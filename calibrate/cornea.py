@@ -37,7 +37,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def _across(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def across(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit directions across each unit direction (N, 3)."""
     helper = np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     e1 = _unit(np.cross(d, helper))
@@ -66,7 +66,7 @@ def _newton(residual, x: np.ndarray, iterations: int) -> np.ndarray:
     with forward differences, every row on its own)."""
     h = 1e-6
     for _ in range(iterations):
-        e1, e2 = _across(x)
+        e1, e2 = across(x)
         r = residual(x)
         J = np.stack([(residual(_unit(x + h * e1)) - r) / h, (residual(_unit(x + h * e2)) - r) / h], axis=-1)
         JtJ, Jtr = np.einsum("nki,nkj->nij", J, J), np.einsum("nki,nk->ni", J, r)
@@ -78,13 +78,13 @@ def _newton(residual, x: np.ndarray, iterations: int) -> np.ndarray:
     return x
 
 
-def camera_rays(c, X, o, cornea: Cornea = Cornea(), start=None) -> np.ndarray:
+def camera_rays(c, X, o, cornea: Cornea = Cornea(), start=None, iterations: int = 5) -> np.ndarray:
     """(N, 3) the unit rays from the camera centre ``c`` (3,) that show the pupil centres of eyes at ``X`` ((3,) or
     (N, 3): rotation centres) looking along optical axes ``o`` (N, 3); ``start``: rays to begin from."""
     o = np.asarray(o, dtype=float)
     X, c = np.broadcast_to(np.asarray(X, dtype=float), o.shape), np.asarray(c, dtype=float)
     V0 = _unit(X + cornea.pupil_m * o - c) if start is None else np.asarray(start, dtype=float)
-    return _newton(lambda V: _miss(cornea, c, V, X, o), V0, 5)
+    return _newton(lambda V: _miss(cornea, c, V, X, o), V0, iterations)
 
 
 def optical_axes(c, V, X, start, cornea: Cornea = Cornea()) -> np.ndarray:

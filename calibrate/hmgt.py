@@ -36,6 +36,7 @@ available here, so the formulas are derived in these docstrings, not transcribed
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -127,22 +128,49 @@ class EyeShift:
     # angle the camera views the eye from (the shift changes it); False: a fixed apparent pupil on the sphere
     refracting: bool = False
 
-    def unshifted(self, V_pc: np.ndarray, E: np.ndarray) -> np.ndarray:
+    def unshifted(self, V_pc: np.ndarray, E: np.ndarray, *, exact: bool = False) -> np.ndarray:
         """The pupil directions the camera saw before the eye moved: each ray ``c + s V`` meets the pupil's
         sphere about the moved centre ``E + shift`` at ``p`` (its first crossing, or its closest approach when it
-        grazes past), and the same eye pose before the shift put the pupil at ``p - shift``. Refracting: the
-        eye's optical axis that shows its pupil along ``V`` (from ``p``'s), then the ray that shows the same eye
-        pose at ``E`` (:mod:`calibrate.cornea`)."""
+        grazes past), and the same eye pose before the shift put the pupil at ``p - shift``. Refracting: the ray
+        that shows the same eye pose at ``E`` as ``V`` shows at ``E + shift`` through :mod:`calibrate.cornea`'s
+        cornea (:func:`_refraction_map`'s spline of it, or with ``exact`` the cornea's own solves)."""
         c, centre = self.camera_centre_m, E + self.shift_m
         oc = c - centre
         b = V_pc @ oc
         s = -b - np.sqrt(np.maximum(b * b - (oc @ oc - self.pupil_radius_m ** 2), 0.0))
-        p = c + s[:, None] * V_pc
+        pupil = c + s[:, None] * V_pc
+        fixed = _unit(pupil - self.shift_m - c)
         if not self.refracting:
-            return _unit(p - self.shift_m - c)
-        from calibrate import cornea
+            return fixed
+        if exact:  # the cornea's own solves: the eye pose that shows V_pc (from the pupil's), then its ray at E
+            from calibrate import cornea
 
-        return cornea.camera_rays(c, E, cornea.optical_axes(c, V_pc, centre, _unit(p - centre)))
+            return cornea.camera_rays(c, E, cornea.optical_axes(c, V_pc, centre, _unit(pupil - centre)))
+        return _unit(_refraction_map(tuple(self.shift_m), tuple(c), tuple(np.asarray(E, dtype=float)))(V_pc))
+
+
+@functools.lru_cache(maxsize=32)
+def _refraction_map(shift_m: tuple, camera_centre_m: tuple, E: tuple):
+    """The unshifted rays through the refracting cornea for an eye at ``E`` moved by ``shift_m`` in front of its
+    camera: ``rays(V_now) -> (N, 3)`` (not normalised), a thin-plate spline (scipy's RBFInterpolator) over the
+    exact rays (:mod:`calibrate.cornea`) of eye poses every 3 deg over +-45 deg about the scene camera's z (where the eyes
+    look), on the rays' coordinates across the camera's view of the eye. Made once a shift: a frame's pupil then
+    costs a spline's evaluation instead of the cornea's two nested Newton solves (~50 ms a call)."""
+    from scipy.interpolate import RBFInterpolator
+
+    from calibrate import cornea
+
+    c, E_ = np.asarray(camera_centre_m), np.asarray(E)
+    yaw, pitch = np.meshgrid(*[np.radians(np.arange(-45.0, 45.1, 3.0))] * 2)
+    o = np.column_stack([np.cos(pitch.ravel()) * np.sin(yaw.ravel()), np.sin(pitch.ravel()),
+                         np.cos(pitch.ravel()) * np.cos(yaw.ravel())])
+    o = o[o @ _unit((c - E_)[None])[0] > 0.3]  # eye poses that face the eye camera
+    now, before = (cornea.camera_rays(c, X, o, iterations=12) for X in (E_ + np.asarray(shift_m), E_))
+    seen = np.isfinite(now).all(axis=1) & np.isfinite(before).all(axis=1)
+    view = _unit((E_ - c)[None])
+    across = np.stack(cornea.across(view), axis=-1)[0]  # (3, 2)
+    spline = RBFInterpolator(now[seen] @ across, before[seen], kernel="thin_plate_spline")
+    return lambda V: spline(V @ across)
 
 
 @dataclass(frozen=True)
@@ -296,7 +324,7 @@ def recalibrate(poly: GazePolynomial, V_pc, E, targets, *, eye_camera_centre=Non
     * with ``eye_camera_centre`` (the eye camera's centre in the scene camera's frame, from ``T_sc_ec``):
       the shift ``tau`` itself (:class:`EyeShift`), the new eyeball frame's origin ``E + tau``, by LM from
       ``tau = 0`` with a fixed apparent pupil, then (``refraction``) through a refracting cornea
-      (:mod:`calibrate.cornea`: 1.08-1.15x of primary where the fixed pupil leaves 1.20-1.26x); ``beta`` is kept;
+      (:mod:`calibrate.cornea`: 1.07-1.15x of primary where the fixed pupil leaves 1.20-1.26x); ``beta`` is kept;
     * without it, Eq. 25's ``V_r`` and ``beta_1``: the shift approximated by a turn ``V_r`` of the pupil rays
       about the camera, ``V_gaze = beta_1 psi(R(V_r) V_pc)``, by LM from the old model.
 
@@ -322,9 +350,11 @@ def recalibrate(poly: GazePolynomial, V_pc, E, targets, *, eye_camera_centre=Non
         if refraction:
             # from the fixed-pupil shift, refined through the refracting cornea (its Newton solves make the
             # residuals smooth only to ~1e-10: differences of 1e-4 of the shift)
+            unshifted_model = replace(poly, eye_shift=None)
+
             def refracted_residuals(tau: np.ndarray) -> np.ndarray:
-                model = replace(poly, eye_shift=EyeShift(tau, c, refracting=True))
-                chords = np.nan_to_num(model.axes(V, e) - _unit(p - (e + tau)), nan=0.0).ravel()
+                before = EyeShift(tau, c, refracting=True).unshifted(V, e, exact=True)
+                chords = np.nan_to_num(unshifted_model.axes(before) - _unit(p - (e + tau)), nan=0.0).ravel()
                 return np.concatenate([chords, shift_prior * tau / 1e-3])
 
             tau = least_squares(refracted_residuals, tau, method="lm", xtol=1e-10, ftol=1e-10, diff_step=1e-4).x

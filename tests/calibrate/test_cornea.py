@@ -31,3 +31,32 @@ def test_the_camera_ray_to_the_pupil_is_the_one_the_ray_traced_eye_shows():
     # and back: the optical axes that show those rays, from a start 3 deg off
     start = _unit(axes + 0.05 * np.array([1.0, -1.0, 0.0]))
     np.testing.assert_allclose(cornea.optical_axes(c, model, X, start), axes, atol=1e-8)
+
+
+def test_the_recalibrations_spline_of_the_refracting_shift_follows_the_cornea():
+    """EyeShift(refracting=True) evaluates a spline made once a shift (calibrate.hmgt._refraction_map): over seed-3's
+    range it gives the cornea's own rays, and the rays differ from the fixed-pupil model's by what refraction adds."""
+    from acquire.frames import invert_transform, transform_points
+    from calibrate import hmgt
+    from drivers.sim.eye_camera import HeadsetGeometry
+    from drivers.sim.eyes import EyeModel, eye_centres_head
+
+    geometry = HeadsetGeometry()
+    T_scene_head = invert_transform(geometry.T_head_scene_cam)
+    E = transform_points(T_scene_head, eye_centres_head(EyeModel())[0])
+    c = (T_scene_head @ geometry.T_head_eye_cam("left"))[:3, 3]
+    tau = np.array([0.002, -0.0015, 0.003])
+    yaw, pitch = np.meshgrid(*[np.radians(np.arange(-30.0, 31.0, 5.0))] * 2)
+    o = np.column_stack([np.cos(pitch.ravel()) * np.sin(yaw.ravel()), np.sin(pitch.ravel()),
+                         np.cos(pitch.ravel()) * np.cos(yaw.ravel())])
+    now = cornea.camera_rays(c, E + tau, o)
+    shift = hmgt.EyeShift(tau, c, refracting=True)
+    exact, spline = shift.unshifted(now, E, exact=True), shift.unshifted(now, E)
+    # the same eye poses at E, to what the solves converge to at the range's edge (~1e-5, 0.0005 deg)
+    np.testing.assert_allclose(exact, cornea.camera_rays(c, E, o), atol=5e-5)
+
+    def deg(a, b):
+        return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=1), -1.0, 1.0)))
+
+    assert np.median(deg(spline, exact)) < 1e-4 and deg(spline, exact).max() < 0.01
+    assert np.median(deg(hmgt.EyeShift(tau, c).unshifted(now, E), exact)) > 0.02
