@@ -153,9 +153,9 @@ class EyeShift:
 def _refraction_map(shift_m: tuple, camera_centre_m: tuple, E: tuple):
     """The unshifted rays through the refracting cornea for an eye at ``E`` moved by ``shift_m`` in front of its
     camera: ``rays(V_now) -> (N, 3)`` (not normalised), a thin-plate spline (scipy's RBFInterpolator) over the
-    exact rays (:mod:`calibrate.cornea`) of eye poses every 3 deg over +-45 deg about the scene camera's z (where the eyes
-    look), on the rays' coordinates across the camera's view of the eye. Made once a shift: a frame's pupil then
-    costs a spline's evaluation instead of the cornea's two nested Newton solves (~50 ms a call)."""
+    exact rays (:mod:`calibrate.cornea`) of eye poses every 3 deg over +-45 deg about the scene camera's z
+    (where the eyes look), on the rays' coordinates across the camera's view of the eye. Made once a shift: a
+    frame's pupil then costs a spline's evaluation instead of the cornea's two nested Newton solves (~50 ms)."""
     from scipy.interpolate import RBFInterpolator
 
     from calibrate import cornea
