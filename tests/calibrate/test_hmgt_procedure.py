@@ -222,10 +222,10 @@ def test_the_calibration_from_the_pupils_detected_in_the_eye_images(session, tmp
     assert _calibrate(session, primary, "--validation-points", "4", *options) == 0
     doc = read_calibration(primary)
     assert doc["inputs"]["pupils_log"] == str(pupils)
-    # ~3 detected frames a fixation at 5 Hz instead of ~40 keypoints: a few tenths of a degree
-    assert doc["residuals"]["validation"]["mean_deg"] < 1.0
+    # ~3 detected frames a fixation at 5 Hz instead of ~40 keypoints: 0.15 deg here
+    assert doc["residuals"]["validation"]["mean_deg"] < 0.5
     capsys.readouterr()
     assert main(["calibrate", "hmgt-recalibrate", str(session["log"]), "--from", str(primary), *options,
                  "--out", str(recalibrated)]) == 0
     test = read_calibration(recalibrated)["residuals"]
-    assert test["test_before"]["mean_deg"] > 3.0 and test["test"]["mean_deg"] < 1.0
+    assert test["test_before"]["mean_deg"] > 3.0 and test["test"]["mean_deg"] < 0.5  # 4.2 deg, then 0.18
