@@ -62,16 +62,17 @@ def _miss(cornea: Cornea, c: np.ndarray, V: np.ndarray, X: np.ndarray, o: np.nda
 
 
 def _newton(residual, x: np.ndarray, iterations: int) -> np.ndarray:
-    """Unit directions ``x`` (N, 3) moved across themselves until ``residual(x)`` (N, 3) vanishes (Gauss-Newton
-    with forward differences, every row on its own)."""
+    """Unit directions ``x`` (N, 3) moved across themselves towards ``residual(x) = 0`` (N, 3): ``iterations``
+    Gauss-Newton steps with forward differences, every row on its own (a row whose residual is not finite or
+    whose Jacobian is singular stays where it is)."""
     h = 1e-6
     for _ in range(iterations):
         e1, e2 = across(x)
         r = residual(x)
         J = np.stack([(residual(_unit(x + h * e1)) - r) / h, (residual(_unit(x + h * e2)) - r) / h], axis=-1)
         JtJ, Jtr = np.einsum("nki,nkj->nij", J, J), np.einsum("nki,nk->ni", J, r)
-        ok = np.isfinite(JtJ).all(axis=(1, 2)) & np.isfinite(Jtr).all(axis=1) & (np.abs(np.linalg.det(
-            np.nan_to_num(JtJ))) > 1e-30)
+        finite = np.isfinite(JtJ).all(axis=(1, 2)) & np.isfinite(Jtr).all(axis=1)
+        ok = finite & (np.abs(np.linalg.det(np.where(finite[:, None, None], JtJ, 0.0))) > 1e-30)
         step = np.zeros((len(x), 2))
         step[ok] = -np.linalg.solve(JtJ[ok], Jtr[ok][..., None])[..., 0]
         x = _unit(x + step[:, :1] * e1 + step[:, 1:] * e2)

@@ -110,12 +110,12 @@ def _edge_points(img: np.ndarray, centre: np.ndarray, threshold: float, iris_max
     lo, hi = np.maximum(j0 - window, 1), np.minimum(j0 + window, n - 2)
     candidates = j0[:, None] + offsets[None, :]
     inside = (candidates >= lo[:, None]) & (candidates <= hi[:, None])
-    rows = np.arange(rays)[:, None]
-    g = np.where(inside, gradient[rows, np.clip(candidates, 0, n - 1)], -np.inf)
-    j = np.clip(candidates[np.arange(rays), np.argmax(g, axis=1)], 1, n - 2)
-    outside = profile[np.arange(rays), np.minimum(j + beyond, n - 1)]
+    k = np.arange(rays)
+    g = np.where(inside, gradient[k[:, None], np.clip(candidates, 0, n - 1)], -np.inf)
+    j = np.clip(candidates[k, np.argmax(g, axis=1)], 1, n - 2)
+    outside = profile[k, np.minimum(j + beyond, n - 1)]
     ok &= (threshold < outside) & (outside < iris_max)
-    g0, g1, g2 = (gradient[np.arange(rays), j + d] for d in (-1, 0, 1))
+    g0, g1, g2 = (gradient[k, j + d] for d in (-1, 0, 1))
     denominator = g0 - 2 * g1 + g2
     with np.errstate(invalid="ignore", divide="ignore"):
         offset = np.where(denominator < 0, 0.5 * (g0 - g2) / denominator, 0.0)  # the parabola's peak
