@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 APT_PACKAGES := libusb-1.0-0 libopenni2-0 libopenni2-dev gcc libc6-dev
-TEST_APT_PACKAGES := chromium-headless-shell
+TEST_APT_PACKAGES := chromium-headless-shell opencv-doc
 PYTEST_ARGS ?=
 # pytest-xdist workers for make test (the fixed-port tests share one: tests/conftest.py)
 TEST_WORKERS ?= auto
@@ -42,7 +42,8 @@ setup: system-deps $(VENV)/.installed
 system-deps:
 	@$(call apt_install,$(APT_PACKAGES))
 
-# and what only the tests need: a headless Chromium runs the screen calibration page (tests/drivers/screen_page)
+# and what only the tests need: a headless Chromium runs the screen calibration page (tests/drivers/screen_page);
+# opencv-doc's sample photos hold real faces turned to either side (tests/estimate/hri/test_detection.py)
 test-system-deps:
 	@$(call apt_install,$(TEST_APT_PACKAGES))
 

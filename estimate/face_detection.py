@@ -17,7 +17,7 @@ from functools import cache
 
 import numpy as np
 
-__all__ = ["FaceObservation", "detect_face"]
+__all__ = ["FaceObservation", "cascade", "detect_face"]
 
 # the eyes lie in this top share of a frontal-face box, about these points of it (x, y as shares of its width,
 # height: the image-left eye, then the image-right)
@@ -49,7 +49,7 @@ class FaceObservation:
 
 
 @cache
-def _cascade(name: str):
+def cascade(name: str):
     import cv2
 
     cascade = cv2.CascadeClassifier(cv2.data.haarcascades + name)
@@ -68,7 +68,7 @@ def detect_face(gray: np.ndarray, *, min_face_px: int = 60) -> FaceObservation |
     """The largest face in the mono8 ``gray`` image with both its eyes, or None."""
     import cv2
 
-    face = _largest(_cascade("haarcascade_frontalface_default.xml").detectMultiScale(
+    face = _largest(cascade("haarcascade_frontalface_default.xml").detectMultiScale(
         gray, scaleFactor=1.1, minNeighbors=5, minSize=(min_face_px, min_face_px)))
     if face is None:
         return None
@@ -77,7 +77,7 @@ def detect_face(gray: np.ndarray, *, min_face_px: int = 60) -> FaceObservation |
     k = _FACE_WIDTH_PX / w
     band = cv2.resize(gray[y:y + int(h * _EYE_BAND), x:x + w], None, fx=k, fy=k, interpolation=cv2.INTER_LINEAR)
     # two cascades, their hits pooled: each misses an eye the other finds (and the second one sees through glasses)
-    boxes = [box for name in _EYE_CASCADES for box in _cascade(name).detectMultiScale(
+    boxes = [box for name in _EYE_CASCADES for box in cascade(name).detectMultiScale(
         band, scaleFactor=1.05, minNeighbors=3, minSize=(18, 18), maxSize=(_FACE_WIDTH_PX // 3,) * 2)]
     centres = np.array([(bx + bw / 2, by + bh / 2) for bx, by, bw, bh in boxes]).reshape(-1, 2) / k
     # an eyebrow or a nostril passes the cascade too: in each half the candidate nearest where an eye sits

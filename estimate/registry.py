@@ -22,6 +22,7 @@ ESTIMATORS: dict[str, str] = {
     "webcam_gaze": "estimate.webcam_gaze:WebcamGazeEstimator",
     "screen_view": "estimate.screen_view:ScreenViewEstimator",
     "hri_gaze": "estimate.hri.estimator:HriGazeEstimator",
+    "hri_features": "estimate.hri.estimator:HriFeaturesEstimator",
 }
 
 

@@ -1,4 +1,13 @@
-"""The HRI hierarchy as an estimator: a Kinect's facial landmarks (``/kinect/face``), its intrinsics and a face
+"""The HRI hierarchy as estimators.
+
+``hri_features`` finds the facial features in a Kinect's colour frames with their registered depth
+(:mod:`estimate.hri.detection`): ``/kinect/color`` + ``/kinect/depth`` -> ``/kinect/face`` (labelled landmarks,
+pixels and depths) and ``/kinect/face_detection`` (the Haar face and its rough pose class), one each per colour
+frame, the latest depth frame within :data:`DEPTH_MATCH_NS` of it paired with it. The depth must be registered to
+the colour camera (the Kinect driver's ``registration: true``: both in one frame); a Haar face whose size at its
+depth is not a head's (:data:`FACE_WIDTH_M`) is passed over. Option: ``min_face_px``.
+
+``hri_gaze`` runs the hierarchy on them: a Kinect's facial landmarks (``/kinect/face``), its intrinsics and a face
 detector's rough pose (``/kinect/face_detection``, optional) -> ``/hri/gaze``, one
 :class:`~acquire.messages.HriGaze` per landmark frame, in a replay or live.
 
@@ -10,18 +19,24 @@ edge (the features do not fit the head-centred box: a wrong ROI), the record is 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from acquire.errors import ConfigError, EstimatorError
 from acquire.log_reader import LogMessage
-from acquire.messages import CameraCalibration, FaceDetection, HriGaze, Keypoints
+from acquire.messages import CameraCalibration, CompressedImage, FaceDetection, HriGaze, Image, Keypoints, PixelEncoding
 from acquire.replay import Estimator, Output
+from drivers.sim.face import FACE_LANDMARK_NAMES
+from estimate.hri.detection import check_landmark_model, detect_face_rgbd, landmark_depths_m
 from estimate.hri.features import face_frame
 from estimate.hri.hierarchy import FaceFrame, GazeHierarchy
 from estimate.hri.mixture import SUBMODELS
 from estimate.options import number_option
 
 DETECTION_MATCH_NS = 50_000_000  # the latest detection within this of a landmark frame is its (1.5 frames at 30 Hz)
+DEPTH_MATCH_NS = 50_000_000  # and the latest depth frame within this of a colour frame is its
+FACE_WIDTH_M = (0.08, 0.35)  # a Haar face box's width at its depth: a child's face to a head with hair and margin
 
 
 class HriGazeEstimator(Estimator):
@@ -42,14 +57,14 @@ class HriGazeEstimator(Estimator):
         self.calibration_topic = calibration_topic
         self.topics = (face_topic, detection_topic, calibration_topic)
         self.hierarchy = GazeHierarchy(use=use)
-        self._calibration: CameraCalibration | None = None
+        self._calibrations: dict[str, CameraCalibration] = {}
         self._detection: FaceDetection | None = None
         self._roi_mm: np.ndarray | None = None
 
     def process(self, msg: LogMessage) -> list[Output]:
         record = msg.record
         if isinstance(record, CameraCalibration) and msg.topic == self.calibration_topic:
-            self._calibration = record
+            self._calibrations[record.frame_id] = record
         elif isinstance(record, FaceDetection) and msg.topic == self.detection_topic:
             self._detection = record
         elif isinstance(record, Keypoints) and msg.topic == self.face_topic:
@@ -63,12 +78,14 @@ class HriGazeEstimator(Estimator):
         return d.pose
 
     def _gaze(self, keypoints: Keypoints) -> HriGaze:
-        if self._calibration is None:
-            raise EstimatorError(f"hri_gaze: {self.face_topic} came before any camera intrinsics on "
-                                 f"{self.calibration_topic}: the landmarks cannot be placed in 3D")
+        calibration = self._calibrations.get(keypoints.frame_id)
+        if calibration is None:
+            raise EstimatorError(f"hri_gaze: {self.face_topic} (frame {keypoints.frame_id!r}) came before that "
+                                 f"camera's intrinsics on {self.calibration_topic}: the landmarks cannot be placed "
+                                 "in 3D")
         invalid = HriGaze(keypoints.t_ns, keypoints.frame_id)
         rough = self._rough_pose(keypoints.t_ns)
-        frame = face_frame(keypoints, self._calibration, pixel_noise_px=self.pixel_noise_px, rough_pose=rough)
+        frame = face_frame(keypoints, calibration, pixel_noise_px=self.pixel_noise_px, rough_pose=rough)
         if frame is None:
             if self._roi_mm is None:
                 invalid.reason = "no facial landmark with depth yet: is the Kinect's registered depth recorded?"
@@ -85,3 +102,89 @@ class HriGazeEstimator(Estimator):
             out.valid = False
             out.reason = "the sellion lies on the supports' edge: the features do not fit the head box"
         return out
+
+
+class HriFeaturesEstimator(Estimator):
+    """Kinect colour + registered depth -> labelled facial landmarks and the rough pose (module docstring)."""
+
+    name = "hri_features"
+    description = ("Kinect colour + registered depth -> /kinect/face landmarks and /kinect/face_detection "
+                   "(Haar cascades, dlib's 68-point model, dark-blob pupils)")
+
+    def __init__(self, color_topic: str = "/kinect/color", depth_topic: str = "/kinect/depth",
+                 calibration_topic: str = "/kinect/calibration", face_topic: str = "/kinect/face",
+                 detection_topic: str = "/kinect/face_detection", min_face_px: str = "20") -> None:
+        check_landmark_model()
+        self.min_face_px = int(number_option("min_face_px", min_face_px, 12, 400, "px"))
+        self.color_topic, self.depth_topic, self.calibration_topic = color_topic, depth_topic, calibration_topic
+        self.face_topic, self.detection_topic = face_topic, detection_topic
+        self.topics = (color_topic, depth_topic, calibration_topic)
+        self._calibrations: dict[str, CameraCalibration] = {}
+        self._depth: Image | None = None
+
+    def process(self, msg: LogMessage) -> list[Output]:
+        record = msg.record
+        if isinstance(record, CameraCalibration) and msg.topic == self.calibration_topic:
+            self._calibrations[record.frame_id] = record
+        elif isinstance(record, Image) and msg.topic == self.depth_topic and record.encoding is PixelEncoding.DEPTH16:
+            self._depth = record
+        elif isinstance(record, (Image, CompressedImage)) and msg.topic == self.color_topic:
+            gray = _gray(record)
+            if gray is not None:
+                return self._features(record, gray)
+        return []
+
+    def _paired_depth(self, color) -> Image | None:
+        depth = self._depth
+        if depth is None or abs(depth.t_ns - color.t_ns) > DEPTH_MATCH_NS:
+            return None
+        if depth.frame_id != color.frame_id:
+            raise EstimatorError(f"hri_features: the depth on {self.depth_topic} is in frame {depth.frame_id!r}, the "
+                                 f"colour on {self.color_topic} in {color.frame_id!r}: the landmarks need depth "
+                                 "registered to the colour camera (record with the Kinect's registration: true)")
+        return depth
+
+    def _plausible(self, depth: Image | None, image_size: tuple[int, int], fx: float):
+        """Whether a Haar box is a head's size at its depth (None: every box passes, no depth to judge by)."""
+        if depth is None or not math.isfinite(fx):
+            return None
+
+        def plausible(box: tuple[int, int, int, int]) -> bool:
+            x, y, w, h = box
+            z_m = landmark_depths_m(depth.pixels, depth.depth_scale_m, np.array([[x + w / 2, y + h / 2]]),
+                                    image_size)[0]
+            return not math.isfinite(z_m) or FACE_WIDTH_M[0] <= w * z_m / fx <= FACE_WIDTH_M[1]
+        return plausible
+
+    def _features(self, color, gray: np.ndarray) -> list[Output]:
+        depth = self._paired_depth(color)
+        calibration = self._calibrations.get(color.frame_id)
+        fx = float(calibration.K[0]) if calibration is not None else math.nan
+        size = (gray.shape[1], gray.shape[0])
+        face = detect_face_rgbd(gray, min_face_px=self.min_face_px, plausible=self._plausible(depth, size, fx))
+        detection = FaceDetection(color.t_ns, color.ts_device_ns, color.frame_id)
+        labels = list(face.landmarks_px) if face is not None else []
+        uv = np.array([face.landmarks_px[k] for k in labels]).reshape(-1, 2)
+        if face is not None:
+            x, y, w, h = face.box_px
+            detection = FaceDetection(color.t_ns, color.ts_device_ns, color.frame_id, x, y, w, h, face.pose,
+                                      face.score, True)
+        depth_m = (landmark_depths_m(depth.pixels, depth.depth_scale_m, uv, size) if depth is not None
+                   else np.full(len(uv), np.nan))
+        ids = [FACE_LANDMARK_NAMES.index(k) for k in labels]
+        keypoints = Keypoints(color.t_ns, color.ts_device_ns, color.frame_id, ids, uv, depth_m,
+                              labels=FACE_LANDMARK_NAMES)
+        return [(self.detection_topic, detection), (self.face_topic, keypoints)]
+
+
+def _gray(record) -> np.ndarray | None:
+    """A colour or mono log image as mono8; None for any other encoding."""
+    import cv2
+
+    if isinstance(record, CompressedImage):
+        return cv2.imdecode(np.frombuffer(record.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    if record.encoding is PixelEncoding.RGB8:
+        return cv2.cvtColor(record.pixels, cv2.COLOR_RGB2GRAY)
+    if record.encoding is PixelEncoding.MONO8:
+        return record.pixels
+    return None

@@ -65,10 +65,12 @@ def test_frames_without_depth_are_answered_from_the_prediction_or_said_to_lack_i
 
 def test_landmarks_before_any_intrinsics_are_a_clear_error(tmp_path, capsys):
     from acquire.log_writer import LogWriter
-    from acquire.messages import Keypoints
+    from acquire.messages import CameraCalibration, Keypoints
 
     log = tmp_path / "nocal.mcap"
-    with LogWriter(log) as writer:
+    with LogWriter(log) as writer:  # the depth camera's intrinsics are not the colour camera's the landmarks are in
+        writer.write("/kinect/calibration", CameraCalibration(1, "kinect_depth", 640, 480, "plumb_bob", (0.0,) * 5,
+                                                              (580, 0, 320, 0, 580, 240, 0, 0, 1)))
         writer.write("/kinect/face", Keypoints(5, 5, "kinect", [0], [[310.0, 215.0]], [1.5], ("nose_tip",)))
     assert main(["replay", str(log), "--estimator", "hri_gaze", "--out", str(tmp_path / "o.mcap")]) != 0
-    assert "before any camera intrinsics on /kinect/calibration" in capsys.readouterr().err
+    assert "(frame 'kinect') came before that camera's intrinsics on /kinect/calibration" in capsys.readouterr().err
