@@ -33,6 +33,7 @@ bench: setup
 	$(BIN)/python benchmarks/hmgt_comparison.py
 	$(BIN)/python benchmarks/pupil_detect.py
 	$(BIN)/python benchmarks/webcam_screen.py
+	$(BIN)/python benchmarks/hri_detection.py
 	$(BIN)/python benchmarks/bayes_hri.py
 
 setup: system-deps $(VENV)/.installed

@@ -181,10 +181,25 @@ def landmark_depths_m(depth: np.ndarray, depth_scale_m: float, uv_px: np.ndarray
     return out
 
 
-def detect_face_rgbd(gray: np.ndarray, *, min_face_px: int = 20, plausible: Callable[[Box], bool] | None = None
-                     ) -> DetectedFace | None:
+def detect_face_rgbd(gray: np.ndarray, *, min_face_px: int = 20, plausible: Callable[[Box], bool] | None = None,
+                     near: Box | None = None) -> DetectedFace | None:
     """The face in one frame: its Haar box, rough pose class and labelled landmarks with pupils (module
-    docstring); None without a face. ``plausible``: as :func:`rough_pose_face`."""
+    docstring); None without a face. ``plausible``: as :func:`rough_pose_face`. ``near``, the last frame's face
+    box, is searched first (the box widened by its width on each side: the cascades cost by the area they scan),
+    the whole frame only when no face is found there."""
+    if near is not None:
+        x, y, w, h = near
+        x0, y0 = max(0, x - w), max(0, y - h)
+        crop = gray[y0:y + 2 * h, x0:x + 2 * w]
+
+        def shifted(box: Box) -> Box:
+            return (box[0] + x0, box[1] + y0, box[2], box[3])
+
+        inner = None if plausible is None else (lambda box: plausible(shifted(box)))
+        face = detect_face_rgbd(crop, min_face_px=min_face_px, plausible=inner)
+        if face is not None:
+            return DetectedFace(shifted(face.box_px), face.pose, face.score,
+                                {label: uv + (x0, y0) for label, uv in face.landmarks_px.items()})
     found = rough_pose_face(gray, min_face_px=min_face_px, plausible=plausible)
     if found is None:
         return None

@@ -5,7 +5,8 @@
 pixels and depths) and ``/kinect/face_detection`` (the Haar face and its rough pose class), one each per colour
 frame, the latest depth frame within :data:`DEPTH_MATCH_NS` of it paired with it. The depth must be registered to
 the colour camera (the Kinect driver's ``registration: true``: both in one frame); a Haar face whose size at its
-depth is not a head's (:data:`FACE_WIDTH_M`) is passed over. Option: ``min_face_px``.
+depth is not a head's (:data:`FACE_WIDTH_M`) is passed over, and the last frame's face is searched about first.
+Option: ``min_face_px``.
 
 ``hri_gaze`` runs the hierarchy on them: a Kinect's facial landmarks (``/kinect/face``), its intrinsics and a face
 detector's rough pose (``/kinect/face_detection``, optional) -> ``/hri/gaze``, one
@@ -121,6 +122,7 @@ class HriFeaturesEstimator(Estimator):
         self.topics = (color_topic, depth_topic, calibration_topic)
         self._calibrations: dict[str, CameraCalibration] = {}
         self._depth: Image | None = None
+        self._last_box: tuple[int, int, int, int] | None = None
 
     def process(self, msg: LogMessage) -> list[Output]:
         record = msg.record
@@ -161,7 +163,9 @@ class HriFeaturesEstimator(Estimator):
         calibration = self._calibrations.get(color.frame_id)
         fx = float(calibration.K[0]) if calibration is not None else math.nan
         size = (gray.shape[1], gray.shape[0])
-        face = detect_face_rgbd(gray, min_face_px=self.min_face_px, plausible=self._plausible(depth, size, fx))
+        face = detect_face_rgbd(gray, min_face_px=self.min_face_px, plausible=self._plausible(depth, size, fx),
+                                near=self._last_box)
+        self._last_box = face.box_px if face is not None else None
         detection = FaceDetection(color.t_ns, color.ts_device_ns, color.frame_id)
         labels = list(face.landmarks_px) if face is not None else []
         uv = np.array([face.landmarks_px[k] for k in labels]).reshape(-1, 2)

@@ -143,3 +143,13 @@ def test_without_dlib_the_error_names_the_install(monkeypatch):
     finally:
         monkeypatch.undo()
         detection._dlib_models.cache_clear()
+
+
+def test_the_last_faces_neighbourhood_is_searched_first_and_the_frame_after_it():
+    gray = portrait_gray()
+    whole = detect_face_rgbd(gray)
+    for near in (whole.box_px, (10, 10, 40, 40)):  # about the face, and where the face has left
+        face = detect_face_rgbd(gray, near=near)
+        assert face.pose == whole.pose
+        assert np.allclose(face.box_px[:2], whole.box_px[:2], atol=12)
+        assert np.linalg.norm(face.landmarks_px["nose_tip"] - whole.landmarks_px["nose_tip"]) < 3
