@@ -17,7 +17,7 @@ from functools import cache
 
 import numpy as np
 
-__all__ = ["FaceObservation", "cascade", "detect_face"]
+__all__ = ["FaceObservation", "cascade", "detect_face", "find_eyes"]
 
 # the eyes lie in this top share of a frontal-face box, about these points of it (x, y as shares of its width,
 # height: the image-left eye, then the image-right)
@@ -64,14 +64,11 @@ def _largest(boxes) -> tuple[int, int, int, int] | None:
     return max(boxes, key=lambda b: b[2] * b[3]) if boxes else None
 
 
-def detect_face(gray: np.ndarray, *, min_face_px: int = 60) -> FaceObservation | None:
-    """The largest face in the mono8 ``gray`` image with both its eyes, or None."""
+def find_eyes(gray: np.ndarray, face: tuple[int, int, int, int]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The centres (pixels of ``gray``) of the eyes in the face box ``face``: the one on the image's left, then the
+    one on its right (module docstring), None where the eye cascades find none."""
     import cv2
 
-    face = _largest(cascade("haarcascade_frontalface_default.xml").detectMultiScale(
-        gray, scaleFactor=1.1, minNeighbors=5, minSize=(min_face_px, min_face_px)))
-    if face is None:
-        return None
     x, y, w, h = face
     # the eye cascade is trained on 20 px eyes: a face brought to one size finds them at any distance
     k = _FACE_WIDTH_PX / w
@@ -81,10 +78,21 @@ def detect_face(gray: np.ndarray, *, min_face_px: int = 60) -> FaceObservation |
         band, scaleFactor=1.05, minNeighbors=3, minSize=(18, 18), maxSize=(_FACE_WIDTH_PX // 3,) * 2)]
     centres = np.array([(bx + bw / 2, by + bh / 2) for bx, by, bw, bh in boxes]).reshape(-1, 2) / k
     # an eyebrow or a nostril passes the cascade too: in each half the candidate nearest where an eye sits
-    eyes = []
+    eyes: list[np.ndarray | None] = []
     for expected in _EYE_AT:
         side = centres[(centres[:, 0] < w / 2) == (expected[0] < 0.5)]
-        if not len(side):
-            return None
-        eyes.append(side[np.argmin(np.linalg.norm(side - np.array(expected) * (w, h), axis=1))] + (x, y))
-    return FaceObservation(face, eyes[0], eyes[1])
+        eyes.append(side[np.argmin(np.linalg.norm(side - np.array(expected) * (w, h), axis=1))] + (x, y)
+                    if len(side) else None)
+    return eyes[0], eyes[1]
+
+
+def detect_face(gray: np.ndarray, *, min_face_px: int = 60) -> FaceObservation | None:
+    """The largest face in the mono8 ``gray`` image with both its eyes, or None."""
+    face = _largest(cascade("haarcascade_frontalface_default.xml").detectMultiScale(
+        gray, scaleFactor=1.1, minNeighbors=5, minSize=(min_face_px, min_face_px)))
+    if face is None:
+        return None
+    image_left, image_right = find_eyes(gray, face)
+    if image_left is None or image_right is None:
+        return None
+    return FaceObservation(face, image_left, image_right)

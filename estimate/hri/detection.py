@@ -11,10 +11,13 @@ hierarchy reads (in :data:`drivers.sim.face.FACE_LANDMARK_NAMES`' labels) and th
   ships its weights) on the box dlib's HOG face detector finds about the Haar face, the neighbourhood brought to
   a face :data:`LANDMARK_FACE_PX` wide first (the HOG detector needs 80 px faces; a Kinect's at 3 m is ~25 px).
   A face the HOG detector does not confirm (a profile) gets no landmarks, as an off-the-shelf detector loses
-  them. The 68 points name the image's left and right; for a subject facing the camera the image's left is the
+  them (but its pupils: below). The 68 points name the image's left and right; for a subject facing the camera the image's left is the
   subject's right, so point 36 is ``eye_outer_right``.
 - **Pupils**: the dark blob inside each eye's six-point contour: the centroid of its darkest quarter, weighted by
   how much darker than that quarter's bound each pixel is. An eye narrower than :data:`MIN_EYE_PX` has none.
+  A face without landmarks still gets the pupils of the eyes OpenCV's Haar eye cascades find in it
+  (:func:`estimate.face_detection.find_eyes`), each the dark blob of an eye-sized region about the hit
+  (:data:`HAAR_EYE_REGION`): the pupils are head-pose features on their own.
 - **Depth**: the median of the valid registered depth in a :data:`DEPTH_WINDOW_PX` window about each landmark
   (the Kinect leaves holes at edges), NaN with fewer than three valid pixels.
 """
@@ -28,7 +31,7 @@ from functools import cache
 import numpy as np
 
 from acquire.errors import ConfigError
-from estimate.face_detection import cascade
+from estimate.face_detection import cascade, find_eyes
 
 __all__ = ["DetectedFace", "IBUG_68", "detect_face_rgbd", "landmark_depths_m", "pupil_px", "rough_pose_face"]
 
@@ -45,6 +48,9 @@ IBUG_68 = {"eye_outer_right": 36, "eye_inner_right": 39, "eye_inner_left": 42, "
            "nasion": 27, "nose_tip": 30, "nose_wing_right": 31, "nose_wing_left": 35, "mouth_right": 48,
            "mouth_left": 54, "chin": 8}
 _EYE_CONTOURS = {"right": slice(36, 42), "left": slice(42, 48)}
+# an eye region about a Haar eye hit, as shares of the face box's width: half its width, half its height (an adult
+# eye's fissure is ~30 x 10 mm on a ~180 mm box, widened for the hit's own error)
+HAAR_EYE_REGION = (0.1, 0.045)
 Box = tuple[int, int, int, int]  # x, y, width, height (pixels)
 
 
@@ -208,8 +214,21 @@ def detect_face_rgbd(gray: np.ndarray, *, min_face_px: int = 20, plausible: Call
     landmarks: dict[str, np.ndarray] = {}
     if points is not None:
         landmarks = {label: points[i] for label, i in IBUG_68.items()}
-        for side, contour in _EYE_CONTOURS.items():
-            pupil = pupil_px(gray, points[contour])
-            if pupil is not None:
-                landmarks[f"pupil_{side}"] = pupil
+        contours = {side: points[part] for side, part in _EYE_CONTOURS.items()}
+    else:
+        contours = _haar_eye_regions(gray, box)
+    for side, contour in contours.items():
+        pupil = pupil_px(gray, contour)
+        if pupil is not None:
+            landmarks[f"pupil_{side}"] = pupil
     return DetectedFace(box, pose, score, landmarks)
+
+
+def _haar_eye_regions(gray: np.ndarray, box: Box) -> dict[str, np.ndarray]:
+    """Six-point eye regions (as dlib's contours run: outer corner first) about the Haar eye cascades' hits in the
+    face ``box``, by the subject's side (the image's left eye is the subject's right)."""
+    half_w, half_h = (share * box[2] for share in HAAR_EYE_REGION)
+    hexagon = np.array([[-1, 0], [-0.5, -1], [0.5, -1], [1, 0], [0.5, 1], [-0.5, 1]]) * (half_w, half_h)
+    image_left, image_right = find_eyes(gray, box)
+    return {side: centre + hexagon for side, centre in (("right", image_left), ("left", image_right))
+            if centre is not None}

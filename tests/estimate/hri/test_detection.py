@@ -153,3 +153,19 @@ def test_the_last_faces_neighbourhood_is_searched_first_and_the_frame_after_it()
         assert face.pose == whole.pose
         assert np.allclose(face.box_px[:2], whole.box_px[:2], atol=12)
         assert np.linalg.norm(face.landmarks_px["nose_tip"] - whole.landmarks_px["nose_tip"]) < 3
+
+
+@pytest.mark.parametrize("face_px", [None, 52])
+def test_a_face_without_landmarks_gets_its_pupils_from_the_haar_eye_regions(face_px, monkeypatch):
+    from estimate.hri import detection
+
+    gray = portrait_gray()
+    full = detect_face_rgbd(gray).landmarks_px
+    frame, k, offset = (gray, 1.0, (0, 0)) if face_px is None else kinect_frame(gray, face_px)
+    monkeypatch.setattr(detection, "_landmarks_68", lambda gray, box: None)  # as for a face dlib does not confirm
+    face = detect_face_rgbd(frame)
+    assert set(face.landmarks_px) == {"pupil_left", "pupil_right"}
+    for side in ("left", "right"):  # near the pupils found in dlib's contours: a tenth of the eye, or 1.5 px
+        eye_px = np.linalg.norm(full[f"eye_outer_{side}"] - full[f"eye_inner_{side}"]) * k
+        error_px = np.linalg.norm(face.landmarks_px[f"pupil_{side}"] - (full[f"pupil_{side}"] * k + offset))
+        assert error_px < max(1.5, 0.1 * eye_px)
