@@ -33,7 +33,8 @@ import numpy as np
 from acquire.errors import ConfigError
 from estimate.face_detection import cascade, find_eyes
 
-__all__ = ["DetectedFace", "IBUG_68", "detect_face_rgbd", "landmark_depths_m", "pupil_px", "rough_pose_face"]
+__all__ = ["Box", "DetectedFace", "IBUG_68", "check_landmark_model", "detect_face_rgbd", "landmark_depths_m", "pupil_px",
+           "rough_pose_face"]
 
 INSTALL_HINT = "pip install 'gazerig[hri]' (dlib-bin and face-recognition-models, which ships dlib's weights)"
 LANDMARK_FACE_PX = 160
@@ -140,7 +141,8 @@ def _landmarks_68(gray: np.ndarray, box: Box) -> np.ndarray | None:
     if not inside:
         return None
     shape = predictor(up, max(inside, key=lambda hit: hit[0])[1])
-    return np.array([(p.x, p.y) for p in shape.parts()], dtype=float) / scale + (x0, y0)
+    points_up = np.array([(p.x, p.y) for p in shape.parts()], dtype=float)
+    return (points_up + 0.5) / scale - 0.5 + (x0, y0)  # cv2.resize keeps pixel centres at (i + 0.5) / scale
 
 
 def pupil_px(gray: np.ndarray, contour_px: np.ndarray) -> np.ndarray | None:

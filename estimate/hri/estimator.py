@@ -29,7 +29,7 @@ from acquire.log_reader import LogMessage
 from acquire.messages import CameraCalibration, CompressedImage, FaceDetection, HriGaze, Image, Keypoints, PixelEncoding
 from acquire.replay import Estimator, Output
 from drivers.sim.face import FACE_LANDMARK_NAMES
-from estimate.hri.detection import check_landmark_model, detect_face_rgbd, landmark_depths_m
+from estimate.hri.detection import Box, check_landmark_model, detect_face_rgbd, landmark_depths_m
 from estimate.hri.features import face_frame
 from estimate.hri.hierarchy import FaceFrame, GazeHierarchy
 from estimate.hri.mixture import SUBMODELS
@@ -122,7 +122,7 @@ class HriFeaturesEstimator(Estimator):
         self.topics = (color_topic, depth_topic, calibration_topic)
         self._calibrations: dict[str, CameraCalibration] = {}
         self._depth: Image | None = None
-        self._last_box: tuple[int, int, int, int] | None = None
+        self._last_box: Box | None = None
 
     def process(self, msg: LogMessage) -> list[Output]:
         record = msg.record
@@ -151,7 +151,7 @@ class HriFeaturesEstimator(Estimator):
         if depth is None or not math.isfinite(fx):
             return None
 
-        def plausible(box: tuple[int, int, int, int]) -> bool:
+        def plausible(box: Box) -> bool:
             x, y, w, h = box
             z_m = landmark_depths_m(depth.pixels, depth.depth_scale_m, np.array([[x + w / 2, y + h / 2]]),
                                     image_size)[0]
@@ -166,17 +166,16 @@ class HriFeaturesEstimator(Estimator):
         face = detect_face_rgbd(gray, min_face_px=self.min_face_px, plausible=self._plausible(depth, size, fx),
                                 near=self._last_box)
         self._last_box = face.box_px if face is not None else None
-        detection = FaceDetection(color.t_ns, color.ts_device_ns, color.frame_id)
-        labels = list(face.landmarks_px) if face is not None else []
-        uv = np.array([face.landmarks_px[k] for k in labels]).reshape(-1, 2)
-        if face is not None:
-            x, y, w, h = face.box_px
-            detection = FaceDetection(color.t_ns, color.ts_device_ns, color.frame_id, x, y, w, h, face.pose,
-                                      face.score, True)
+        t, ts, frame_id = color.t_ns, color.ts_device_ns, color.frame_id
+        if face is None:
+            detection, landmarks = FaceDetection(t, ts, frame_id), {}
+        else:
+            detection = FaceDetection(t, ts, frame_id, *face.box_px, face.pose, face.score, True)
+            landmarks = face.landmarks_px
+        uv = np.array(list(landmarks.values())).reshape(-1, 2)
         depth_m = (landmark_depths_m(depth.pixels, depth.depth_scale_m, uv, size) if depth is not None
                    else np.full(len(uv), np.nan))
-        ids = [FACE_LANDMARK_NAMES.index(k) for k in labels]
-        keypoints = Keypoints(color.t_ns, color.ts_device_ns, color.frame_id, ids, uv, depth_m,
+        keypoints = Keypoints(t, ts, frame_id, [FACE_LANDMARK_NAMES.index(k) for k in landmarks], uv, depth_m,
                               labels=FACE_LANDMARK_NAMES)
         return [(self.detection_topic, detection), (self.face_topic, keypoints)]
 

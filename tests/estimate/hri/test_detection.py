@@ -68,7 +68,7 @@ def test_landmarks_hold_at_a_kinects_distances(face_px):
     small = detect_face_rgbd(frame)
     assert small is not None and small.pose == "frontal"
     errors = [np.linalg.norm(small.landmarks_px[label] - (full[label] * k + offset)) for label in IBUG_68]
-    assert np.median(errors) < 1.5 and max(errors) < 5  # pixels of the small frame
+    assert np.median(errors) < 1.0 and max(errors) < 3  # pixels of the small frame
     p = small.landmarks_px
     for side in ("left", "right"):
         eye_px = np.linalg.norm(p[f"eye_outer_{side}"] - p[f"eye_inner_{side}"])
