@@ -16,7 +16,11 @@ Printed, measured in this run:
 
 Asserts nothing. About 30 s a subject and kind of landmarks at the default 50 s sessions, one frame in 6.
 
-    python benchmarks/bayes_hri.py [--subjects 11] [--duration 50] [--every 6] [--landmarks both] [--fit-weights]
+``--stripes 0.4,0.9,1.4,1.9,2.25`` puts the wall targets from near the floor to near the ceiling: the gaze's pitch
+then varies (it stays within a few degrees of level with the scenario's), which tests whether pitch is estimated.
+
+    python benchmarks/bayes_hri.py [--subjects 11] [--duration 50] [--every 6] [--landmarks both] [--stripes H,..]
+                                   [--fit-weights]
 """
 
 from __future__ import annotations
@@ -47,11 +51,14 @@ def _T(record) -> np.ndarray:
     return T
 
 
-def subject_frames(seed: int, duration_s: float, every: int, landmarks: str = "labelled"):
+def subject_frames(seed: int, duration_s: float, every: int, landmarks: str = "labelled",
+                   stripes_m: tuple[float, ...] | None = None):
     """The session's landmark frames (one in ``every``) with the true gaze angles (theta, phi) from the sellion; a
     frame without landmarks keeps the last head ROI (the prediction and the detector's class answer it, as in
-    the hri_gaze estimator)."""
+    the hri_gaze estimator). ``stripes_m``: the wall targets' heights instead of the scenario's."""
     scenario = dataclasses.replace(load_scenario("hri_kinect").scenario, landmarks=landmarks)
+    if stripes_m:
+        scenario = dataclasses.replace(scenario, stripe_heights_m=tuple(stripes_m))
     session = generate_session(scenario, seed=seed, duration_s=duration_s)
     gt = session.ground_truth
     T_kinect_world = invert_transform(np.array(gt["T_world_kinect"]))
@@ -137,6 +144,8 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=50.0)
     parser.add_argument("--every", type=int, default=6)
     parser.add_argument("--landmarks", choices=("both", "labelled", "detector"), default="both")
+    parser.add_argument("--stripes", type=lambda text: tuple(float(v) for v in text.split(",")), default=None,
+                        help="the wall targets' heights, m, comma-separated (default the scenario's 0.95-2.05 m)")
     parser.add_argument("--fit-weights", action="store_true",
                         help="fit the mixture's weights on 6 other subjects (seeds 100-105) and print the table")
     args = parser.parse_args()
@@ -154,12 +163,16 @@ def main() -> None:
               "detector": ("Tables 6-7", "an off-the-shelf detector's: 2 px, landmarks and whole faces lost more "
                            "often farther away", "36.04 / 10.69")}
     for n, kind in enumerate(kinds):
-        sessions = [subject_frames(seed, args.duration, args.every, kind) for seed in range(args.subjects)]
+        sessions = [subject_frames(seed, args.duration, args.every, kind, args.stripes)
+                    for seed in range(args.subjects)]
         if n == 0:
             memory_and_speed(sessions[0])
         table, what, paper = titles[kind]
         print(f"\n{table} layout: mean absolute error, deg, {args.subjects} subjects; landmarks {what} (with the "
               f"Kinect's depth noise)")
+        truth = np.abs(np.array([angles for frames in sessions for _, angles in frames])).mean(axis=0)
+        print(f"  (the true gaze's mean |theta| / |phi| from looking into the camera: {truth[0]:.1f} / "
+              f"{truth[1]:.1f})")
         print(f"  {'submodel':>16s}  {'theta':>7s}  {'phi':>7s}")
         for name, use in CONFIGS.items():
             errors = np.vstack([run(frames, use, UNIFORM if name == "uniform weights" else None)

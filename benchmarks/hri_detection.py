@@ -46,7 +46,7 @@ def kinect_frames(gray: np.ndarray, box_px: float, count: int, rng: np.random.Ge
     h, w = min(small.shape[0], 480), min(small.shape[1], 640)
     oy, ox = (480 - h) // 2, (640 - w) // 2
     frame[oy:oy + h, ox:ox + w] = small[:h, :w]
-    truth = {label: v * k + (ox, oy) for label, v in full.landmarks_px.items()}
+    truth = {label: (v + 0.5) * k - 0.5 + (ox, oy) for label, v in full.landmarks_px.items()}  # pixel centres
     for _ in range(count):
         noisy = np.clip(frame + rng.normal(0, 2.0, frame.shape), 0, 255).astype(np.uint8)
         yield noisy, truth

@@ -36,6 +36,11 @@ def kinect_frame(gray: np.ndarray, face_px: float, face_box_px: float = 222.0) -
     return frame, k, (ox, oy)
 
 
+def in_frame(p_px: np.ndarray, k: float, offset) -> np.ndarray:
+    """A pixel of the photo in the frame it was scaled into (cv2.resize keeps pixel centres at (i + 0.5) k)."""
+    return (p_px + 0.5) * k - 0.5 + offset
+
+
 def opencv_doc_photo(path: str) -> np.ndarray:
     file = OPENCV_DOC / path
     if not file.exists():
@@ -67,14 +72,14 @@ def test_landmarks_hold_at_a_kinects_distances(face_px):
     frame, k, offset = kinect_frame(gray, face_px)
     small = detect_face_rgbd(frame)
     assert small is not None and small.pose == "frontal"
-    errors = [np.linalg.norm(small.landmarks_px[label] - (full[label] * k + offset)) for label in IBUG_68]
+    errors = [np.linalg.norm(small.landmarks_px[label] - in_frame(full[label], k, offset)) for label in IBUG_68]
     assert np.median(errors) < 1.0 and max(errors) < 3  # pixels of the small frame
     p = small.landmarks_px
     for side in ("left", "right"):
         eye_px = np.linalg.norm(p[f"eye_outer_{side}"] - p[f"eye_inner_{side}"])
         assert (f"pupil_{side}" in p) == (eye_px >= MIN_EYE_PX)
         if f"pupil_{side}" in p:
-            assert np.linalg.norm(p[f"pupil_{side}"] - (full[f"pupil_{side}"] * k + offset)) < 1.5
+            assert np.linalg.norm(p[f"pupil_{side}"] - in_frame(full[f"pupil_{side}"], k, offset)) < 1.5
 
 
 @pytest.mark.parametrize("photo, side", [("examples/data/messi5.jpg", "left"),  # looks down to his left
@@ -167,5 +172,5 @@ def test_a_face_without_landmarks_gets_its_pupils_from_the_haar_eye_regions(face
     assert set(face.landmarks_px) == {"pupil_left", "pupil_right"}
     for side in ("left", "right"):  # near the pupils found in dlib's contours: a tenth of the eye, or 1.5 px
         eye_px = np.linalg.norm(full[f"eye_outer_{side}"] - full[f"eye_inner_{side}"]) * k
-        error_px = np.linalg.norm(face.landmarks_px[f"pupil_{side}"] - (full[f"pupil_{side}"] * k + offset))
+        error_px = np.linalg.norm(face.landmarks_px[f"pupil_{side}"] - in_frame(full[f"pupil_{side}"], k, offset))
         assert error_px < max(1.5, 0.1 * eye_px)

@@ -36,7 +36,7 @@ def kinect_rgbd(photo_bgr: np.ndarray, face_box_px: float) -> tuple[np.ndarray, 
     h, w = min(small.shape[0], 480), min(small.shape[1], 640)
     oy, ox = (480 - h) // 2, (640 - w) // 2
     rgb[oy:oy + h, ox:ox + w] = cv2.cvtColor(small[:h, :w], cv2.COLOR_BGR2RGB)
-    p = {label: v * k + (ox, oy) for label, v in face.landmarks_px.items()}
+    p = {label: (v + 0.5) * k - 0.5 + (ox, oy) for label, v in face.landmarks_px.items()}
     eyes_px = np.linalg.norm((p["eye_outer_left"] + p["eye_inner_left"]) / 2
                              - (p["eye_outer_right"] + p["eye_inner_right"]) / 2)
     z_m = FX_PX * EYE_DISTANCE_M / eyes_px
