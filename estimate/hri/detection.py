@@ -42,6 +42,7 @@ MIN_EYE_PX = 4.0  # eye-corner distance in the frame: below it a pupil is a gues
 DEPTH_WINDOW_PX = 5
 _PUPIL_EYE_PX = 24.0  # an eye's corner distance in the patch its pupil is found in
 _OVERLAP = 0.3  # intersection over union for two cascades' hits to be one face
+NEAR_SIZES = (0.7, 1.45)  # a face searched about the last frame's: this share of its width, least and most
 _HOG_THRESHOLD = -0.5  # dlib's detection score bound inside a Haar face's neighbourhood (its default is 0)
 
 # iBUG 300-W points for the labels the hierarchy reads; the 68-point model has no ear points
@@ -88,23 +89,26 @@ def _iou(a, b) -> float:
     return inter / (aw * ah + bw * bh - inter)
 
 
-def _hits(name: str, gray: np.ndarray, min_face_px: int) -> list[tuple[Box, float]]:
+def _hits(name: str, gray: np.ndarray, min_face_px: int, max_face_px: int = 0) -> list[tuple[Box, float]]:
     boxes, neighbours = cascade(name).detectMultiScale2(gray, scaleFactor=1.1, minNeighbors=4,
-                                                        minSize=(min_face_px, min_face_px))
+                                                        minSize=(min_face_px, min_face_px),
+                                                        maxSize=(max_face_px, max_face_px))
     return [(tuple(int(v) for v in b), float(n)) for b, n in zip(boxes, neighbours)]
 
 
-def rough_pose_face(gray: np.ndarray, *, min_face_px: int = 20, plausible: Callable[[Box], bool] | None = None
-                    ) -> tuple[Box, str, float] | None:
-    """The largest Haar face in the mono8 ``gray`` image, its rough pose class and its score (module docstring);
-    None without a hit. ``plausible`` passes over hits it says are no face (a size that is no head's)."""
+def rough_pose_face(gray: np.ndarray, *, min_face_px: int = 20, max_face_px: int = 0,
+                    plausible: Callable[[Box], bool] | None = None) -> tuple[Box, str, float] | None:
+    """The largest Haar face from ``min_face_px`` to ``max_face_px`` wide (0: any) in the mono8 ``gray`` image,
+    its rough pose class and its score (module docstring); None without a hit. ``plausible`` passes over hits
+    it says are no face (a size that is no head's)."""
     import cv2
 
     width = gray.shape[1]
-    hits = {"frontal": _hits("haarcascade_frontalface_default.xml", gray, min_face_px),
-            "right": _hits("haarcascade_profileface.xml", gray, min_face_px),
+    sizes = (min_face_px, max_face_px)
+    hits = {"frontal": _hits("haarcascade_frontalface_default.xml", gray, *sizes),
+            "right": _hits("haarcascade_profileface.xml", gray, *sizes),
             "left": [((width - x - w, y, w, h), n) for (x, y, w, h), n in
-                     _hits("haarcascade_profileface.xml", cv2.flip(gray, 1), min_face_px)]}
+                     _hits("haarcascade_profileface.xml", cv2.flip(gray, 1), *sizes)]}
     if plausible is not None:
         hits = {kind: [(box, n) for box, n in found if plausible(box)] for kind, found in hits.items()}
     every = [(box, n, kind) for kind, found in hits.items() for box, n in found]
@@ -193,8 +197,9 @@ def detect_face_rgbd(gray: np.ndarray, *, min_face_px: int = 20, plausible: Call
                      near: Box | None = None) -> DetectedFace | None:
     """The face in one frame: its Haar box, rough pose class and labelled landmarks with pupils (module
     docstring); None without a face. ``plausible``: as :func:`rough_pose_face`. ``near``, the last frame's face
-    box, is searched first (the box widened by its width on each side: the cascades cost by the area they scan),
-    the whole frame only when no face is found there."""
+    box, is searched first, for a face of about its size (:data:`NEAR_SIZES`) in the box widened by its width on
+    each side (the cascades cost by the area and the scales they scan), the whole frame only when no face is
+    found there."""
     if near is not None:
         x, y, w, h = near
         x0, y0 = max(0, x - w), max(0, y - h)
@@ -204,11 +209,15 @@ def detect_face_rgbd(gray: np.ndarray, *, min_face_px: int = 20, plausible: Call
             return (box[0] + x0, box[1] + y0, box[2], box[3])
 
         inner = None if plausible is None else (lambda box: plausible(shifted(box)))
-        face = detect_face_rgbd(crop, min_face_px=min_face_px, plausible=inner)
+        face = _detect(crop, max(min_face_px, int(w * NEAR_SIZES[0])), int(w * NEAR_SIZES[1]), inner)
         if face is not None:
             return DetectedFace(shifted(face.box_px), face.pose, face.score,
                                 {label: uv + (x0, y0) for label, uv in face.landmarks_px.items()})
-    found = rough_pose_face(gray, min_face_px=min_face_px, plausible=plausible)
+    return _detect(gray, min_face_px, 0, plausible)
+
+
+def _detect(gray: np.ndarray, min_face_px: int, max_face_px: int, plausible) -> DetectedFace | None:
+    found = rough_pose_face(gray, min_face_px=min_face_px, max_face_px=max_face_px, plausible=plausible)
     if found is None:
         return None
     box, pose, score = found
