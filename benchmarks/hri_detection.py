@@ -5,11 +5,11 @@ Frames: matplotlib's Grace Hopper portrait scaled so that its Haar face box is t
 that a Kinect v1 (fx 525 px) sees at 1.5, 2.25 and 3 m, on a 640 x 480 grey frame, with a little noise per
 frame. Printed per distance: milliseconds a frame on one core for the whole detection (Haar frontal + profile
 both ways, dlib's HOG detector and 68-point model on the upscaled crop, pupils) on the whole frame, and as
-``hri_features`` runs it (about the last frame's face first); the ratio of the latter to the baseline; the share of frames with
-landmarks, and the landmarks' median and 95th-percentile distance (frame pixels) from the full-resolution
-portrait's landmarks scaled down. The baseline, measured in the same run on the same frames, is the Haar
-frontal-face cascade alone (what finding the face costs without the rough pose and the landmarks). Asserts
-nothing.
+``hri_features`` runs it (a face of the last frame's size about it first); the ratio of the latter to the
+baseline; the share of frames with landmarks, and the landmarks' median and 95th-percentile distance (frame
+pixels) from the full-resolution portrait's landmarks scaled down. The baseline, measured in the same run on the
+same frames, is the Haar frontal-face cascade alone on the whole frame (what finding the face costs without the
+rough pose and the landmarks). Asserts nothing.
 
     python benchmarks/hri_detection.py [--frames 40] [--seed 0]
 """

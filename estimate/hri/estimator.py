@@ -6,8 +6,7 @@ pixels and depths) and ``/kinect/face_detection`` (the Haar face and its rough p
 frame, the latest depth frame within :data:`DEPTH_MATCH_NS` of it paired with it. The depth must be registered to
 the colour camera (the Kinect driver's ``registration: true``: both in one frame); a Haar face whose size at its
 depth is not a head's (:data:`FACE_WIDTH_M`) is passed over, and a face of the last frame's size is searched for
-about it first.
-Option: ``min_face_px``.
+about it first. Option: ``min_face_px``.
 
 ``hri_gaze`` runs the hierarchy on them: a Kinect's facial landmarks (``/kinect/face``), its intrinsics and a face
 detector's rough pose (``/kinect/face_detection``, optional) -> ``/hri/gaze``, one
