@@ -84,7 +84,8 @@ def main() -> None:
                   for label in IBUG_68]
         found = sum(1 for face in faces if face is not None and face.landmarks_px) / len(faces)
         median, p95 = (np.median(errors), np.percentile(errors, 95)) if errors else (np.nan, np.nan)
-        print(f"{distance_m:>8.2f}m {ms:>9.1f} {tracked_ms:>11.1f} {baseline_ms:>12.1f} {tracked_ms / baseline_ms:>5.2f}x "
+        ratio = tracked_ms / baseline_ms
+        print(f"{distance_m:>8.2f}m {ms:>9.1f} {tracked_ms:>11.1f} {baseline_ms:>12.1f} {ratio:>5.2f}x "
               f"{found:>9.0%} {median:>10.2f} {p95:>7.2f}")
 
 

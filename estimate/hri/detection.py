@@ -4,15 +4,16 @@ hierarchy reads (in :data:`drivers.sim.face.FACE_LANDMARK_NAMES`' labels) and th
 - **Face and rough pose** (pi1's class, §3.1): OpenCV's Haar cascades, frontal (``haarcascade_frontalface_default``)
   and profile (``haarcascade_profileface``, run on the image and on its mirror image). The profile cascade fires
   on a face whose nose points to the image's left: a subject facing an unmirrored camera who has turned to their
-  right (checked on a real portrait turned by a 3D warp: ``tests/estimate/hri/test_detection.py``); on the mirror
-  image it finds those turned to their left. The largest hit is the face; the cascades that also fire on it give
-  the class: frontal alone ``frontal``, a profile alone its side, both the side's half profile (``left_frontal``).
+  right (checked on real photos of turned faces from Debian's opencv-doc: ``tests/estimate/hri/test_detection.py``);
+  on the mirror image it finds those turned to their left. The largest hit is the face; the cascades that also fire
+  on it give the class: frontal alone ``frontal``, a profile alone its side, both the side's half profile
+  (``left_frontal``).
 - **Landmarks**: dlib's 68-point shape predictor (the iBUG 300-W layout; the ``face-recognition-models`` package
   ships its weights) on the box dlib's HOG face detector finds about the Haar face, the neighbourhood brought to
   a face :data:`LANDMARK_FACE_PX` wide first (the HOG detector needs 80 px faces; a Kinect's at 3 m is ~25 px).
   A face the HOG detector does not confirm (a profile) gets no landmarks, as an off-the-shelf detector loses
-  them (but its pupils: below). The 68 points name the image's left and right; for a subject facing the camera the image's left is the
-  subject's right, so point 36 is ``eye_outer_right``.
+  them (but its pupils: below). The 68 points name the image's left and right; for a subject facing the camera
+  the image's left is the subject's right, so point 36 is ``eye_outer_right``.
 - **Pupils**: the dark blob inside each eye's six-point contour: the centroid of its darkest quarter, weighted by
   how much darker than that quarter's bound each pixel is. An eye narrower than :data:`MIN_EYE_PX` has none.
   A face without landmarks still gets the pupils of the eyes OpenCV's Haar eye cascades find in it
@@ -33,8 +34,8 @@ import numpy as np
 from acquire.errors import ConfigError
 from estimate.face_detection import cascade, find_eyes
 
-__all__ = ["Box", "DetectedFace", "IBUG_68", "check_landmark_model", "detect_face_rgbd", "landmark_depths_m", "pupil_px",
-           "rough_pose_face"]
+__all__ = ["Box", "DetectedFace", "IBUG_68", "check_landmark_model", "detect_face_rgbd", "landmark_depths_m",
+           "pupil_px", "rough_pose_face"]
 
 INSTALL_HINT = "pip install 'gazerig[hri]' (dlib-bin and face-recognition-models, which ships dlib's weights)"
 LANDMARK_FACE_PX = 160
@@ -72,7 +73,8 @@ def _dlib_models():
     except ImportError as exc:
         raise ConfigError(f"facial landmarks need dlib and its 68-point model ({exc.name} is missing): "
                           f"{INSTALL_HINT}") from None
-    return dlib.get_frontal_face_detector(), dlib.shape_predictor(face_recognition_models.pose_predictor_model_location())
+    predictor = dlib.shape_predictor(face_recognition_models.pose_predictor_model_location())
+    return dlib.get_frontal_face_detector(), predictor
 
 
 def check_landmark_model() -> None:

@@ -8,7 +8,7 @@ paper: "A Bayesian hierarchy for robust gaze estimation in human-robot interacti
 devices:
   kinect:
     driver: kinect
-    description: RGB-D 640x480 at 30 Hz on the robot head, depth registered to colour (hri_features needs both in one frame)
+    description: RGB-D 640x480 at 30 Hz on the robot head, depth registered to colour (hri_features needs it)
     settings: {registration: true}
     sim_settings: {scenario: hri_kinect}
   optotrak:

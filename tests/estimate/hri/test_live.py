@@ -31,7 +31,8 @@ def test_a_live_kinect_session_writes_a_gaze_ray_per_landmark_frame(tmp_path):
 
 def kinect_rig(tmp_path, **settings) -> str:
     """A rig of one real Kinect on OpenNI2's Dummy device (Debian's libopenni2-0): 320 x 240 frames, no face."""
-    text = ", ".join(f"{k}: {str(v).lower() if isinstance(v, bool) else v}" for k, v in {"uri": "Dummy", **settings}.items())
+    values = {"uri": "Dummy", **settings}
+    text = ", ".join(f"{k}: {str(v).lower() if isinstance(v, bool) else v}" for k, v in values.items())
     rig = tmp_path / "kinect.yaml"
     rig.write_text(f"rig: kinect_only\ndevices:\n  kinect:\n    driver: kinect\n    settings: {{{text}}}\n")
     return str(rig)
