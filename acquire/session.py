@@ -112,6 +112,7 @@ class _Item:
     log_time_ns: int
     publish_time_ns: int
     sequence: int
+    from_estimators: bool = False  # a live estimator's output: it has already been handed on to the later ones
 
 
 _STOP = object()
@@ -265,14 +266,18 @@ class Session:
                           "closes without their last outputs (replay the log to get them all)", name="estimators")
         self._queue.put(_STOP)  # the writer never dies (see _writer_loop), so this cannot block for long
         self._writer_thread.join()
-        for estimator in list(self.estimators):
+        estimators = list(self.estimators)
+        for k, estimator in enumerate(estimators):  # the writer thread is done: outputs are written directly
+            if estimator not in self.estimators:
+                continue
             try:
                 outputs = estimator.finish()
-            except Exception as exc:  # the writer thread is done: log the failure directly
+            except Exception as exc:
                 now = self.clock.now_ns()
                 outputs = [("/log", LogLine(now, LogLevel.ERROR, f"estimator {estimator.name} failed to finish: "
                                                                  f"{type(exc).__name__}: {exc}", "estimators"))]
-            self._write_outputs(outputs)
+            # handed on to the ones after it, as replay does: what it held back still reaches them
+            self._hand_on(outputs, estimators[k + 1:], self._write_output)
         if self.error is None:
             try:
                 self._writer.add_metadata("session_end", self._end_metadata())
@@ -401,7 +406,7 @@ class Session:
         self._enqueue(topic, sample.record, t_session, sample.t_host_ns, sequence, device_name)
 
     def _enqueue(self, topic: str, record: Any, log_time_ns: int, publish_time_ns: int, sequence: int,
-                 device_name: str = "") -> None:
+                 device_name: str = "", from_estimators: bool = False) -> None:
         counters = self.topics.get(topic)
         if counters is None:
             counters = self.topics.setdefault(topic, TopicCounters(topic, device_name))
@@ -415,7 +420,7 @@ class Session:
             counters.drops += 1
             return
         try:
-            self._queue.put_nowait(_Item(topic, codec, data, log_time_ns, publish_time_ns, sequence))
+            self._queue.put_nowait(_Item(topic, codec, data, log_time_ns, publish_time_ns, sequence, from_estimators))
         except queue.Full:
             with self._queued_lock:
                 self._queued_bytes -= len(data)
@@ -486,7 +491,8 @@ class Session:
                 except Exception as exc:
                     self._log(LogLevel.ERROR, f"live view stopped: {type(exc).__name__}: {exc}", name="live")
                     self.live = None
-            if self.estimators and any(e.wants(item.topic, item.codec.schema_name) for e in self.estimators):
+            if (self.estimators and not item.from_estimators
+                    and any(e.wants(item.topic, item.codec.schema_name) for e in self.estimators)):
                 self._hand_to_estimators(item)
 
     def _hand_to_estimators(self, item: _Item) -> None:
@@ -504,24 +510,44 @@ class Session:
             self._feed_estimators(item)
 
     def _feed_estimators(self, item: _Item) -> None:
-        """Run the live estimators on one message, as replay would; their outputs join the writer's queue."""
-        wanting = [e for e in self.estimators if e.wants(item.topic, item.codec.schema_name)]
-        if not wanting:
+        """Run the live estimators on one recorded message, as replay would (:meth:`_run_estimators`)."""
+        if not any(e.wants(item.topic, item.codec.schema_name) for e in self.estimators):
             return
         msg = LogMessage(item.topic, item.log_time_ns, item.publish_time_ns, item.sequence, 0,
                          item.codec.schema_name, item.data, item.codec.decode(item.data))
         # (decode cannot fail here: the bytes were encoded by the same codec a moment ago)
-        for estimator in wanting:
+        self._run_estimators(msg, list(self.estimators), self._enqueue_output)
+
+    def _run_estimators(self, msg: LogMessage, estimators: list, emit: Callable[[str, Any], None]) -> None:
+        """Each of ``estimators`` that wants ``msg`` processes it; its outputs are emitted and handed on to the
+        ones after it, as replay does. A broken estimator is dropped and said; the recording goes on."""
+        for k, estimator in enumerate(estimators):
+            if estimator not in self.estimators or not estimator.wants(msg.topic, msg.schema_name):
+                continue
             try:
                 outputs = estimator.process(msg)
-            except Exception as exc:  # a broken estimator is dropped; the recording goes on
+            except Exception as exc:
                 self.estimators.remove(estimator)
-                self._log(LogLevel.ERROR, f"estimator {estimator.name or type(estimator).__name__} failed on "
-                          f"{item.topic} and was stopped: {type(exc).__name__}: {exc}", name="estimators")
+                name = estimator.name or type(estimator).__name__
+                emit("/log", LogLine(self.clock.now_ns(), LogLevel.ERROR, f"estimator {name} failed on {msg.topic} "
+                                     f"and was stopped: {type(exc).__name__}: {exc}", "estimators"))
                 continue
-            now = self.clock.now_ns()
-            for topic, record in outputs:
-                self._enqueue(topic, record, int(getattr(record, "t_ns", now)), now, 0, "estimators")
+            self._hand_on(outputs, estimators[k + 1:], emit)
+
+    def _hand_on(self, outputs, later: list, emit: Callable[[str, Any], None]) -> None:
+        for topic, record in outputs:
+            emit(topic, record)
+            if later:
+                t_ns = int(getattr(record, "t_ns", 0))
+                schema = codec_for_record(record).schema_name
+                self._run_estimators(LogMessage(topic, t_ns, t_ns, 0, 0, schema, b"", record), later, emit)
+
+    def _enqueue_output(self, topic: str, record: Any) -> None:
+        now = self.clock.now_ns()
+        self._enqueue(topic, record, int(getattr(record, "t_ns", now)), now, 0, "estimators", from_estimators=True)
+
+    def _write_output(self, topic: str, record: Any) -> None:
+        self._write_outputs([(topic, record)])
 
     def _write_outputs(self, outputs) -> None:
         for topic, record in outputs:

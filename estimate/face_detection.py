@@ -76,7 +76,8 @@ def find_eyes(gray: np.ndarray, face: tuple[int, int, int, int]) -> tuple[np.nda
     # two cascades, their hits pooled: each misses an eye the other finds (and the second one sees through glasses)
     boxes = [box for name in _EYE_CASCADES for box in cascade(name).detectMultiScale(
         band, scaleFactor=1.05, minNeighbors=3, minSize=(18, 18), maxSize=(_FACE_WIDTH_PX // 3,) * 2)]
-    centres = np.array([(bx + bw / 2, by + bh / 2) for bx, by, bw, bh in boxes]).reshape(-1, 2) / k
+    # each box's middle, from the enlarged band back to pixel centres of gray (cv2.resize: (i + 0.5) / k - 0.5)
+    centres = np.array([(bx + bw / 2, by + bh / 2) for bx, by, bw, bh in boxes]).reshape(-1, 2) / k - 0.5
     # an eyebrow or a nostril passes the cascade too: in each half the candidate nearest where an eye sits
     eyes: list[np.ndarray | None] = []
     for expected in _EYE_AT:

@@ -75,9 +75,9 @@ _INIT_LOCK = threading.Lock()  # openni2.initialize changes the working director
 DUMMY_STREAM_STOP_S = 0.5
 # That thread's handle outlives it: oniShutdown, and an oniDeviceOpen of the Dummy later in the process, probe it
 # (pthread_kill(tid, 0)) and crash (SIGSEGV) once glibc has unmapped the dead thread's stack, which a recording's
-# own thread churn brings about. So a process that opened the Dummy leaves OpenNI2 up at exit (the bindings'
-# atexit hook would shut it down: openni2.unload), and opens the Dummy once per process (tests record it in a
-# subprocess each time).
+# own thread churn brings about (seen with `gazerig record`; the driver's tests, on one thread, reopen it safely).
+# So a process that opened the Dummy leaves OpenNI2 up at exit (the bindings' atexit hook would shut it down:
+# openni2.unload), and tests that record the Dummy do it in a subprocess each time.
 DUMMY_URIS = ("dummy", "oz", "pingpong")  # the Dummy driver's URIs
 
 
@@ -228,12 +228,12 @@ class OpenNICamera(Device):
         self._sdk = sdk
         try:
             self._device = self._open_device(sdk)
-            if self.transport is None and self._is_dummy():
-                atexit.unregister(sdk.unload)  # see DUMMY_STREAM_STOP_S
             info = self._device.get_device_info()
             self.device_info = {"uri": _text(info.uri), "vendor": _text(info.vendor), "model": _text(info.name),
                                 "usb_vendor_id": int(info.usbVendorId), "usb_product_id": int(info.usbProductId),
                                 "openni_version": str(sdk.get_version())}
+            if self.transport is None and self._is_dummy():
+                atexit.unregister(sdk.unload)  # the Dummy's frame thread outlives it: see DUMMY_URIS
             frame = s.frame_id or self.name
             if s.color:
                 self._cameras.append(self._open_stream(COLOR_STREAM, frame))

@@ -10,7 +10,7 @@ hierarchy reads (in :data:`drivers.sim.face.FACE_LANDMARK_NAMES`' labels) and th
   (``left_frontal``).
 - **Landmarks**: dlib's 68-point shape predictor (the iBUG 300-W layout; the ``face-recognition-models`` package
   ships its weights) on the box dlib's HOG face detector finds about the Haar face, the neighbourhood brought to
-  a face :data:`LANDMARK_FACE_PX` wide first (the HOG detector needs 80 px faces; a Kinect's at 3 m is ~25 px).
+  a face :data:`LANDMARK_FACE_PX` wide first (the HOG detector needs 80 px faces; a Kinect's at 3 m is ~30 px).
   A face the HOG detector does not confirm (a profile) gets no landmarks, as an off-the-shelf detector loses
   them (but its pupils: below). The 68 points name the image's left and right; for a subject facing the camera
   the image's left is the subject's right, so point 36 is ``eye_outer_right``.
@@ -47,6 +47,7 @@ NEAR_SIZES = (0.7, 1.45)  # a face searched about the last frame's: this share o
 _HOG_THRESHOLD = -0.5  # dlib's detection score bound inside a Haar face's neighbourhood (its default is 0)
 
 # iBUG 300-W points for the labels the hierarchy reads; the 68-point model has no ear points
+# (31 and 35, the nostrils' outer bases, are the nearest the 68 points come to the alaria)
 IBUG_68 = {"eye_outer_right": 36, "eye_inner_right": 39, "eye_inner_left": 42, "eye_outer_left": 45,
            "nasion": 27, "nose_tip": 30, "nose_wing_right": 31, "nose_wing_left": 35, "mouth_right": 48,
            "mouth_left": 54, "chin": 8}
@@ -120,10 +121,10 @@ def rough_pose_face(gray: np.ndarray, *, min_face_px: int = 20, max_face_px: int
     on_face = {kind: max((n for b, n in found if _iou(b, box) >= _OVERLAP), default=0.0)
                for kind, found in hits.items()}
     sides = [side for side in ("left", "right") if on_face[side]]
-    side = max(sides, key=on_face.get) if sides else None  # both profiles: the one that fires more surely
-    if side is None:
+    if not sides or (len(sides) == 2 and on_face["frontal"]):  # both profiles' weak hits on a frontal face
         pose = "frontal"
     else:
+        side = max(sides, key=on_face.get)  # both profiles and no frontal: the one that fires more surely
         pose = f"{side}_frontal" if on_face["frontal"] else side
     return box, pose, score
 
@@ -141,7 +142,7 @@ def _landmarks_68(gray: np.ndarray, box: Box) -> np.ndarray | None:
     scale = LANDMARK_FACE_PX / w
     up = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC if scale > 1 else cv2.INTER_AREA)
     rects, scores, _ = detector.run(up, 0, _HOG_THRESHOLD)
-    centre = (np.array([x + w / 2, y + h / 2]) - (x0, y0)) * scale
+    centre = (np.array([x + w / 2, y + h / 2]) - (x0, y0)) * scale  # box edges, not pixel centres: both scale alike
     inside = [(s, r) for r, s in zip(rects, scores)
               if r.left() <= centre[0] <= r.right() and r.top() <= centre[1] <= r.bottom()]
     if not inside:
@@ -187,8 +188,10 @@ def landmark_depths_m(depth: np.ndarray, depth_scale_m: float, uv_px: np.ndarray
     r = DEPTH_WINDOW_PX // 2
     out = np.full(len(uv_px), np.nan)
     for k, (u, v) in enumerate(uv_px):
-        cu, cv_ = int(round((u + 0.5) * sx - 0.5)), int(round((v + 0.5) * sy - 0.5))
-        window = depth[max(0, cv_ - r):cv_ + r + 1, max(0, cu - r):cu + r + 1]
+        col, row = int(round((u + 0.5) * sx - 0.5)), int(round((v + 0.5) * sy - 0.5))
+        if not (0 <= col < w and 0 <= row < h):  # a landmark dlib put outside the image has no depth
+            continue
+        window = depth[max(0, row - r):row + r + 1, max(0, col - r):col + r + 1]
         valid = window[window > 0]
         if len(valid) >= 3:
             out[k] = float(np.median(valid)) * depth_scale_m
@@ -199,9 +202,10 @@ def detect_face_rgbd(gray: np.ndarray, *, min_face_px: int = 20, plausible: Call
                      near: Box | None = None) -> DetectedFace | None:
     """The face in one frame: its Haar box, rough pose class and labelled landmarks with pupils (module
     docstring); None without a face. ``plausible``: as :func:`rough_pose_face`. ``near``, the last frame's face
-    box, is searched first, for a face of about its size (:data:`NEAR_SIZES`) in the box widened by its width on
-    each side (the cascades cost by the area and the scales they scan), the whole frame only when no face is
-    found there."""
+    box, is searched first for a face of about its size (:data:`NEAR_SIZES`), in the box widened by its width and
+    its height on each side (the cascades cost by the area and the scales they scan), the whole frame only when
+    no face is found there; the landmarks are found in the whole frame either way."""
+    found = None
     if near is not None:
         x, y, w, h = near
         x0, y0 = max(0, x - w), max(0, y - h)
@@ -211,15 +215,12 @@ def detect_face_rgbd(gray: np.ndarray, *, min_face_px: int = 20, plausible: Call
             return (box[0] + x0, box[1] + y0, box[2], box[3])
 
         inner = None if plausible is None else (lambda box: plausible(shifted(box)))
-        face = _detect(crop, max(min_face_px, int(w * NEAR_SIZES[0])), int(w * NEAR_SIZES[1]), inner)
-        if face is not None:
-            return DetectedFace(shifted(face.box_px), face.pose, face.score,
-                                {label: uv + (x0, y0) for label, uv in face.landmarks_px.items()})
-    return _detect(gray, min_face_px, 0, plausible)
-
-
-def _detect(gray: np.ndarray, min_face_px: int, max_face_px: int, plausible) -> DetectedFace | None:
-    found = rough_pose_face(gray, min_face_px=min_face_px, max_face_px=max_face_px, plausible=plausible)
+        found = rough_pose_face(crop, min_face_px=max(min_face_px, int(w * NEAR_SIZES[0])),
+                                max_face_px=int(w * NEAR_SIZES[1]), plausible=inner)
+        if found is not None:
+            found = (shifted(found[0]), *found[1:])
+    if found is None:
+        found = rough_pose_face(gray, min_face_px=min_face_px, plausible=plausible)
     if found is None:
         return None
     box, pose, score = found
@@ -229,7 +230,7 @@ def _detect(gray: np.ndarray, min_face_px: int, max_face_px: int, plausible) -> 
         landmarks = {label: points[i] for label, i in IBUG_68.items()}
         contours = {side: points[part] for side, part in _EYE_CONTOURS.items()}
     else:
-        contours = _haar_eye_regions(gray, box)
+        contours = _haar_eye_regions(gray, box, pose)
     for side, contour in contours.items():
         pupil = pupil_px(gray, contour)
         if pupil is not None:
@@ -237,11 +238,18 @@ def _detect(gray: np.ndarray, min_face_px: int, max_face_px: int, plausible) -> 
     return DetectedFace(box, pose, score, landmarks)
 
 
-def _haar_eye_regions(gray: np.ndarray, box: Box) -> dict[str, np.ndarray]:
-    """Six-point eye regions (as dlib's contours run: outer corner first) about the Haar eye cascades' hits in the
-    face ``box``, by the subject's side (the image's left eye is the subject's right)."""
+def _haar_eye_regions(gray: np.ndarray, box: Box, pose: str) -> dict[str, np.ndarray]:
+    """Six-point eye regions (its image-left point first, its corners at 0 and 3, as dlib's contours) about the
+    Haar eye cascades' hits in the face ``box``, by the subject's side. Facing the camera the image's left eye is
+    the subject's right; in profile (``pose`` left or right) the box's halves say nothing of it, so the one eye
+    found is the one turned to the camera (a subject turned to their right shows their left eye), and two are
+    none (which is which cannot be told)."""
     half_w, half_h = (share * box[2] for share in HAAR_EYE_REGION)
     hexagon = np.array([[-1, 0], [-0.5, -1], [0.5, -1], [1, 0], [0.5, 1], [-0.5, 1]]) * (half_w, half_h)
     image_left, image_right = find_eyes(gray, box)
+    if pose in ("left", "right"):
+        found = [centre for centre in (image_left, image_right) if centre is not None]
+        shown = "left" if pose == "right" else "right"
+        return {shown: found[0] + hexagon} if len(found) == 1 else {}
     return {side: centre + hexagon for side, centre in (("right", image_left), ("left", image_right))
             if centre is not None}

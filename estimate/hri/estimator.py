@@ -3,7 +3,8 @@
 ``hri_features`` finds the facial features in a Kinect's colour frames with their registered depth
 (:mod:`estimate.hri.detection`): ``/kinect/color`` + ``/kinect/depth`` -> ``/kinect/face`` (labelled landmarks,
 pixels and depths) and ``/kinect/face_detection`` (the Haar face and its rough pose class), one each per colour
-frame, the latest depth frame within :data:`DEPTH_MATCH_NS` of it paired with it. The depth must be registered to
+frame, paired with the depth frame nearest it within :data:`DEPTH_MATCH_NS` (a colour frame waits for the depth
+frame after it, up to that long; so the outputs trail the colour by up to a frame). The depth must be registered to
 the colour camera (the Kinect driver's ``registration: true``: both in one frame); a Haar face whose size at its
 depth is not a head's (:data:`FACE_WIDTH_M`) is passed over, and a face of the last frame's size is searched for
 about it first. Option: ``min_face_px``.
@@ -21,6 +22,9 @@ edge (the features do not fit the head-centred box: a wrong ROI), the record is 
 from __future__ import annotations
 
 import math
+from collections import deque
+from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 
@@ -38,6 +42,7 @@ from estimate.options import number_option
 DETECTION_MATCH_NS = 50_000_000  # the latest detection within this of a landmark frame is its (1.5 frames at 30 Hz)
 DEPTH_MATCH_NS = 50_000_000  # and the latest depth frame within this of a colour frame is its
 FACE_WIDTH_M = (0.08, 0.35)  # a Haar face box's width at its depth: a child's face to a head with hair and margin
+NEAR_FOR_NS = 500_000_000  # the last face is searched about first while it is this recent
 
 
 class HriGazeEstimator(Estimator):
@@ -116,61 +121,100 @@ class HriFeaturesEstimator(Estimator):
                  calibration_topic: str = "/kinect/calibration", face_topic: str = "/kinect/face",
                  detection_topic: str = "/kinect/face_detection", min_face_px: str = "20") -> None:
         check_landmark_model()
-        self.min_face_px = int(number_option("min_face_px", min_face_px, 12, 400, "px"))
+        # the cascades' own windows are 20 (profile) and 24 (frontal) px: a smaller bound finds nothing more
+        self.min_face_px = round(number_option("min_face_px", min_face_px, 20, 400, "px"))
         self.color_topic, self.depth_topic, self.calibration_topic = color_topic, depth_topic, calibration_topic
         self.face_topic, self.detection_topic = face_topic, detection_topic
         self.topics = (color_topic, depth_topic, calibration_topic)
         self._calibrations: dict[str, CameraCalibration] = {}
-        self._depth: Image | None = None
-        self._last_box: Box | None = None
+        self._depths: deque[Image] = deque(maxlen=2)  # the latest two: a colour frame takes the nearer
+        self._waiting: list[tuple[object, np.ndarray]] = []  # colour frames newer than every depth frame yet
+        self._last_face: tuple[int, Box, tuple[int, int]] | None = None  # t_ns, box, image shape
 
     def process(self, msg: LogMessage) -> list[Output]:
         record = msg.record
         if isinstance(record, CameraCalibration) and msg.topic == self.calibration_topic:
             self._calibrations[record.frame_id] = record
         elif isinstance(record, Image) and msg.topic == self.depth_topic and record.encoding is PixelEncoding.DEPTH16:
-            self._depth = record
+            self._depths.append(record)
+            return self._ready(lambda color: color.t_ns <= record.t_ns)
         elif isinstance(record, (Image, CompressedImage)) and msg.topic == self.color_topic:
-            gray = _gray(record)
-            if gray is not None:
-                return self._features(record, gray)
+            self._waiting.append((record, self._gray(record)))
+            # a colour frame waits for the depth frame after it, but no longer than DEPTH_MATCH_NS (no depth at all)
+            newest = max((d.t_ns for d in self._depths), default=None)
+            return self._ready(lambda color: (newest is not None and color.t_ns <= newest)
+                               or record.t_ns - color.t_ns > DEPTH_MATCH_NS)
         return []
 
+    def finish(self) -> list[Output]:
+        return self._ready(lambda color: True)
+
+    def _ready(self, due: Callable[[object], bool]) -> list[Output]:
+        """The features of the waiting colour frames that ``due`` says are due, in their order."""
+        outputs: list[Output] = []
+        while self._waiting and due(self._waiting[0][0]):
+            color, gray = self._waiting.pop(0)
+            outputs += self._features(color, gray)
+        return outputs
+
+    def _gray(self, record) -> np.ndarray:
+        """A colour or mono log image as mono8 (an undecodable one as an empty image: a frame with no face)."""
+        import cv2
+
+        if isinstance(record, CompressedImage):
+            gray = cv2.imdecode(np.frombuffer(record.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+            return gray if gray is not None else np.zeros((0, 0), np.uint8)
+        if record.encoding is PixelEncoding.RGB8:
+            return cv2.cvtColor(record.pixels, cv2.COLOR_RGB2GRAY)
+        if record.encoding is PixelEncoding.MONO8:
+            return record.pixels
+        raise EstimatorError(f"hri_features: {self.color_topic} holds {record.encoding.value} images; it reads "
+                             "rgb8, mono8 or compressed colour images (is color_topic the Kinect's colour stream?)")
+
     def _paired_depth(self, color) -> Image | None:
-        depth = self._depth
-        if depth is None or abs(depth.t_ns - color.t_ns) > DEPTH_MATCH_NS:
+        """The depth frame nearest ``color`` in time, within DEPTH_MATCH_NS."""
+        near = [d for d in self._depths if abs(d.t_ns - color.t_ns) <= DEPTH_MATCH_NS]
+        if not near:
             return None
+        depth = min(near, key=lambda d: abs(d.t_ns - color.t_ns))
         if depth.frame_id != color.frame_id:
             raise EstimatorError(f"hri_features: the depth on {self.depth_topic} is in frame {depth.frame_id!r}, the "
                                  f"colour on {self.color_topic} in {color.frame_id!r}: the landmarks need depth "
                                  "registered to the colour camera (record with the Kinect's registration: true)")
         return depth
 
-    def _plausible(self, depth: Image | None, image_size: tuple[int, int], fx: float):
-        """Whether a Haar box is a head's size at its depth (None: every box passes, no depth to judge by)."""
-        if depth is None or not math.isfinite(fx):
-            return None
+    @staticmethod
+    def _plausible(box: Box, depth: Image, image_size: tuple[int, int], fx: float) -> bool:
+        """Whether a Haar box is a head's size at its depth (true where there is no depth to judge by)."""
+        x, y, w, h = box
+        centre = np.array([[x + (w - 1) / 2, y + (h - 1) / 2]])  # the box's middle pixel
+        z_m = landmark_depths_m(depth.pixels, depth.depth_scale_m, centre, image_size)[0]
+        return not math.isfinite(z_m) or FACE_WIDTH_M[0] <= w * z_m / fx <= FACE_WIDTH_M[1]
 
-        def plausible(box: Box) -> bool:
-            x, y, w, h = box
-            z_m = landmark_depths_m(depth.pixels, depth.depth_scale_m, np.array([[x + w / 2, y + h / 2]]),
-                                    image_size)[0]
-            return not math.isfinite(z_m) or FACE_WIDTH_M[0] <= w * z_m / fx <= FACE_WIDTH_M[1]
-        return plausible
+    def _near(self, color, shape: tuple[int, int]) -> Box | None:
+        """The last face's box while it is recent (:data:`NEAR_FOR_NS`) and the image the same size."""
+        last = self._last_face
+        if last is None or last[2] != shape or color.t_ns - last[0] > NEAR_FOR_NS:
+            return None
+        return last[1]
 
     def _features(self, color, gray: np.ndarray) -> list[Output]:
-        depth = self._paired_depth(color)
-        calibration = self._calibrations.get(color.frame_id)
-        fx = float(calibration.K[0]) if calibration is not None else math.nan
-        size = (gray.shape[1], gray.shape[0])
-        face = detect_face_rgbd(gray, min_face_px=self.min_face_px, plausible=self._plausible(depth, size, fx),
-                                near=self._last_box)
-        self._last_box = face.box_px if face is not None else None
         t, ts, frame_id = color.t_ns, color.ts_device_ns, color.frame_id
+        depth = self._paired_depth(color)
+        calibration = self._calibrations.get(frame_id)
+        fx = float(calibration.K[0]) if calibration is not None else 0.0
+        size = (gray.shape[1], gray.shape[0])
+        plausible = (partial(self._plausible, depth=depth, image_size=size, fx=fx)
+                     if depth is not None and fx > 0 else None)
+        face = None
+        if gray.size:
+            face = detect_face_rgbd(gray, min_face_px=self.min_face_px, plausible=plausible,
+                                    near=self._near(color, gray.shape))
         if face is None:
             detection, landmarks = FaceDetection(t, ts, frame_id), {}
         else:
-            detection = FaceDetection(t, ts, frame_id, *face.box_px, face.pose, face.score, True)
+            self._last_face = (t, face.box_px, gray.shape)
+            detection = FaceDetection(t, ts, frame_id, *(float(v) for v in face.box_px), face.pose, face.score, True)
             landmarks = face.landmarks_px
         uv = np.array(list(landmarks.values())).reshape(-1, 2)
         depth_m = (landmark_depths_m(depth.pixels, depth.depth_scale_m, uv, size) if depth is not None
@@ -180,14 +224,3 @@ class HriFeaturesEstimator(Estimator):
         return [(self.detection_topic, detection), (self.face_topic, keypoints)]
 
 
-def _gray(record) -> np.ndarray | None:
-    """A colour or mono log image as mono8; None for any other encoding."""
-    import cv2
-
-    if isinstance(record, CompressedImage):
-        return cv2.imdecode(np.frombuffer(record.data, np.uint8), cv2.IMREAD_GRAYSCALE)
-    if record.encoding is PixelEncoding.RGB8:
-        return cv2.cvtColor(record.pixels, cv2.COLOR_RGB2GRAY)
-    if record.encoding is PixelEncoding.MONO8:
-        return record.pixels
-    return None

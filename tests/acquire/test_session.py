@@ -351,6 +351,39 @@ def test_a_slow_live_estimator_catches_up_at_the_stop_on_its_own_thread(tmp_path
     assert [e.t_ns for e in echoes] == [m.log_time_ns for m in samples]
 
 
+class _HoldingBack(_Slow):
+    """Answers each IMU sample only at the next one, and the last at its finish."""
+
+    def __init__(self):
+        super().__init__()
+        self.held = None
+
+    def process(self, msg):
+        out, self.held = self.held, LogLine(msg.log_time_ns, LogLevel.INFO, "held", "holding")
+        return [("/held/echo", out)] if out is not None else []
+
+    def finish(self):
+        return [("/held/echo", self.held)] if self.held is not None else []
+
+
+class _Counting(_Slow):
+    def wants(self, topic, schema_name):
+        return topic == "/held/echo"
+
+    def process(self, msg):
+        self.seen += 1
+        return []
+
+
+def test_what_a_live_estimator_gives_at_its_finish_reaches_the_estimators_after_it(tmp_path):
+    path = tmp_path / "s.mcap"
+    holding, counting = _HoldingBack(), _Counting()
+    assert Session([_imu("imu0", rate_hz=200.0)], path, estimators=[holding, counting]).run(0.5).ok
+    with LogReader(path) as r:
+        samples, echoes = list(r.messages("/imu0/imu")), list(r.records("/held/echo"))
+    assert len(echoes) == len(samples) == counting.seen  # the last, given at the finish, was counted too
+
+
 def test_estimators_too_far_behind_miss_messages_but_the_log_keeps_them(tmp_path, monkeypatch):
     import acquire.session as session_module
 

@@ -122,9 +122,11 @@ def test_depths_are_window_medians_of_valid_pixels_at_the_depth_images_scale():
     depth[100:110, 150:160] = 1500
     depth[104, 154] = 3000  # an outlier the median ignores
     depth[50:52, 50:51] = 2000  # two valid pixels only: no depth
-    uv = np.array([[309.0, 209.0], [101.0, 101.0], [600.0, 20.0]])  # colour pixels of a 640 x 480 image
-    z = landmark_depths_m(depth, 1e-3, uv, (640, 480))
+    depth[0:3, 0:3] = 1200  # a corner
+    uv = np.array([[309.0, 209.0], [101.0, 101.0], [600.0, 20.0], [0.4, 0.4], [-9.0, -9.0], [700.0, 100.0]])
+    z = landmark_depths_m(depth, 1e-3, uv, (640, 480))  # colour pixels of a 640 x 480 image
     assert z[0] == pytest.approx(1.5) and math.isnan(z[1]) and math.isnan(z[2])
+    assert z[3] == pytest.approx(1.2) and math.isnan(z[4]) and math.isnan(z[5])  # points off the image have none
 
 
 def test_without_dlib_the_error_names_the_install(monkeypatch):
@@ -150,14 +152,39 @@ def test_without_dlib_the_error_names_the_install(monkeypatch):
         detection._dlib_models.cache_clear()
 
 
-def test_the_last_faces_neighbourhood_is_searched_first_and_the_frame_after_it():
-    gray = portrait_gray()
-    whole = detect_face_rgbd(gray)
-    for near in (whole.box_px, (10, 10, 40, 40)):  # about the face, and where the face has left
-        face = detect_face_rgbd(gray, near=near)
-        assert face.pose == whole.pose
-        assert np.allclose(face.box_px[:2], whole.box_px[:2], atol=12)
-        assert np.linalg.norm(face.landmarks_px["nose_tip"] - whole.landmarks_px["nose_tip"]) < 3
+def test_the_last_faces_neighbourhood_is_searched_first_and_the_frame_after_it(monkeypatch):
+    from estimate.hri import detection
+
+    frame, _, _ = kinect_frame(portrait_gray(), 70)
+    frame = np.roll(frame, (60, 150), axis=(0, 1))  # the face off the frame's middle: the crop is offset
+    whole = detect_face_rgbd(frame)
+    searched = []
+    real = detection.rough_pose_face
+    monkeypatch.setattr(detection, "rough_pose_face", lambda gray, **kw: searched.append(gray.shape) or real(gray, **kw))
+    about = detect_face_rgbd(frame, near=whole.box_px)
+    assert searched == [(3 * whole.box_px[3], 3 * whole.box_px[2])]  # the crop answered, the frame was not searched
+    assert about.pose == whole.pose and np.allclose(about.box_px, whole.box_px, atol=4)
+    # a box a cascade step apart moves dlib's crop: its landmarks move by the detector's own jitter
+    moved_px = [np.linalg.norm(about.landmarks_px[k] - whole.landmarks_px[k]) for k in whole.landmarks_px]
+    assert np.median(moved_px) < 0.5 and max(moved_px) < 0.05 * whole.box_px[2]
+    searched.clear()
+    moved = detect_face_rgbd(frame, near=(10, 10, 70, 70))  # where the face is not
+    assert searched == [(150, 150), frame.shape] and moved.box_px == whole.box_px  # the crop: (0, 0) to (150, 150)
+
+
+def test_a_profiles_one_haar_eye_is_the_eye_it_shows(monkeypatch):
+    from estimate.hri import detection
+
+    box, eye = (100, 100, 100, 100), np.array([130.0, 140.0])
+    gray = np.zeros((300, 300), np.uint8)
+    monkeypatch.setattr(detection, "find_eyes", lambda gray, box: (eye, None))
+    assert set(detection._haar_eye_regions(gray, box, "right")) == {"left"}  # turned to their right: the left eye
+    assert set(detection._haar_eye_regions(gray, box, "left")) == {"right"}
+    assert set(detection._haar_eye_regions(gray, box, "frontal")) == {"right"}  # facing: the image's left eye
+    monkeypatch.setattr(detection, "find_eyes", lambda gray, box: (eye, eye + (40, 0)))
+    assert detection._haar_eye_regions(gray, box, "right") == {}  # two eyes in profile: which is which is unknown
+    regions = detection._haar_eye_regions(gray, box, "left_frontal")
+    assert set(regions) == {"left", "right"} and regions["right"].mean(axis=0) == pytest.approx(eye)
 
 
 @pytest.mark.parametrize("face_px", [None, 52])

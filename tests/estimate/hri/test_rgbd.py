@@ -49,16 +49,22 @@ def kinect_rgbd(photo_bgr: np.ndarray, face_box_px: float) -> tuple[np.ndarray, 
 
 
 def write_session(path: Path, rgb: np.ndarray | None, depth: np.ndarray | None, *, frames: int = 4,
-                  depth_frame: str = "kinect") -> Path:
+                  depth_frame: str = "kinect", depth_after_ns: int = -2_000_000, depth_step_mm: int = 0) -> Path:
+    """``frames`` colour frames at 30 Hz, each with a depth frame ``depth_after_ns`` after it (before it by
+    default), frame k's depth ``depth_step_mm`` x k farther."""
     with LogWriter(path) as writer:
         writer.write("/kinect/calibration", CameraCalibration(1, "kinect", 640, 480, "plumb_bob", (0.0,) * 5,
                                                               (FX_PX, 0, 319.5, 0, FX_PX, 239.5, 0, 0, 1)))
+        records = []
         for k in range(frames):
-            t = 1_000_000 + k * FRAME_NS
+            t = 10_000_000 + k * FRAME_NS
             if depth is not None:
-                writer.write("/kinect/depth", Image(t, t, depth_frame, PixelEncoding.DEPTH16, depth, 1e-3))
+                d = Image(t + depth_after_ns, t, depth_frame, PixelEncoding.DEPTH16, depth + depth_step_mm * k, 1e-3)
+                records.append(("/kinect/depth", d))
             if rgb is not None:
-                writer.write("/kinect/color", Image(t + 2_000_000, t, "kinect", PixelEncoding.RGB8, rgb))
+                records.append(("/kinect/color", Image(t, t, "kinect", PixelEncoding.RGB8, rgb)))
+        for topic, record in sorted(records, key=lambda r: r[1].t_ns):
+            writer.write(topic, record)
     return path
 
 
@@ -82,7 +88,7 @@ def test_a_face_looking_into_the_kinect_gets_a_gaze_near_the_camera(tmp_path):
     out = replay(write_session(tmp_path / "s.mcap", rgb, depth), tmp_path, "hri_features", "hri_gaze")
     detections, faces, gaze = out["/kinect/face_detection"], out["/kinect/face"], out["/hri/gaze"]
     assert len(detections) == len(faces) == len(gaze) == 4
-    assert all(d.valid and d.pose == "frontal" for d in detections)
+    assert all(d.valid and d.pose == "frontal" and isinstance(d.w_px, float) for d in detections)
     f = faces[-1]
     assert len(f.ids) == 13 and np.all(np.isfinite(f.depth_m))
     assert {f.labels[i] for i in f.ids} >= {"nose_tip", "pupil_left", "pupil_right", "mouth_left", "mouth_right"}
@@ -91,6 +97,26 @@ def test_a_face_looking_into_the_kinect_gets_a_gaze_near_the_camera(tmp_path):
     assert 1.0 < g.distance_m < 2.5
     assert abs(g.theta_deg) < 15 and abs(g.phi_deg) < 15  # she looks into the lens
     assert g.origin_m[2] == pytest.approx(np.median(f.depth_m), abs=0.1)
+
+
+def test_each_colour_frame_takes_the_depth_frame_nearest_it_even_one_after_it(tmp_path):
+    rgb, depth = kinect_rgbd(portrait_bgr(), 70)
+    for after_ns in (-5_000_000, 5_000_000):
+        log = write_session(tmp_path / f"d{after_ns}.mcap", rgb, depth, frames=4, depth_after_ns=after_ns,
+                            depth_step_mm=100)
+        faces = replay(log, tmp_path, "hri_features")["/kinect/face"]
+        assert len(faces) == 4
+        nose = [f.depth_m[list(f.ids).index(f.labels.index("nose_tip"))] for f in faces]
+        assert np.diff(nose) == pytest.approx(0.1, abs=5e-3)  # frame k's own depth, k x 100 mm farther
+
+
+def test_a_colour_topic_of_depth_images_is_refused(tmp_path, capsys):
+    _, depth = kinect_rgbd(portrait_bgr(), 70)
+    log = tmp_path / "wrong.mcap"
+    with LogWriter(log) as writer:
+        writer.write("/kinect/color", Image(5, 5, "kinect", PixelEncoding.DEPTH16, depth, 1e-3))
+    assert main(["replay", str(log), "--estimator", "hri_features", "--out", str(tmp_path / "o.mcap")]) != 0
+    assert "/kinect/color holds 16UC1 images; it reads rgb8, mono8 or compressed" in capsys.readouterr().err
 
 
 def test_frames_without_a_face_or_without_depth_say_so(tmp_path):
