@@ -122,11 +122,13 @@ def test_a_colour_topic_of_depth_images_is_refused(tmp_path, capsys):
 def test_frames_without_a_face_or_without_depth_say_so(tmp_path):
     blank = np.full((480, 640, 3), 90, np.uint8)
     out = replay(write_session(tmp_path / "b.mcap", blank, None), tmp_path, "hri_features", "hri_gaze")
+    assert len(out["/kinect/face_detection"]) == len(out["/kinect/face"]) == len(out["/hri/gaze"]) == 4
     assert not any(d.valid for d in out["/kinect/face_detection"])
     assert all(len(f.ids) == 0 for f in out["/kinect/face"])
     assert all(not g.valid and "no facial landmark with depth yet" in g.reason for g in out["/hri/gaze"])
     rgb, _ = kinect_rgbd(portrait_bgr(), 70)
     out = replay(write_session(tmp_path / "n.mcap", rgb, None), tmp_path, "hri_features")
+    assert len(out["/kinect/face"]) == 4  # every frame, the last given at the replay's end
     assert all(len(f.ids) == 13 and np.all(np.isnan(f.depth_m)) for f in out["/kinect/face"])
 
 
