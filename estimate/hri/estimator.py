@@ -38,6 +38,7 @@ from estimate.hri.features import face_frame
 from estimate.hri.hierarchy import FaceFrame, GazeHierarchy
 from estimate.hri.mixture import SUBMODELS
 from estimate.options import number_option
+from estimate.pupil import mono8
 
 DETECTION_MATCH_NS = 50_000_000  # the latest detection within this of a landmark frame is its (1.5 frames at 30 Hz)
 DEPTH_MATCH_NS = 50_000_000  # and the latest depth frame within this of a colour frame is its
@@ -159,15 +160,11 @@ class HriFeaturesEstimator(Estimator):
 
     def _gray(self, record) -> np.ndarray:
         """A colour or mono log image as mono8 (an undecodable one as an empty image: a frame with no face)."""
-        import cv2
-
+        gray = mono8(record)
+        if gray is not None:
+            return gray
         if isinstance(record, CompressedImage):
-            gray = cv2.imdecode(np.frombuffer(record.data, np.uint8), cv2.IMREAD_GRAYSCALE)
-            return gray if gray is not None else np.zeros((0, 0), np.uint8)
-        if record.encoding is PixelEncoding.RGB8:
-            return cv2.cvtColor(record.pixels, cv2.COLOR_RGB2GRAY)
-        if record.encoding is PixelEncoding.MONO8:
-            return record.pixels
+            return np.zeros((0, 0), np.uint8)
         raise EstimatorError(f"hri_features: {self.color_topic} holds {record.encoding.value} images; it reads "
                              "rgb8, mono8 or compressed colour images (is color_topic the Kinect's colour stream?)")
 
