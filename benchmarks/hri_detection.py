@@ -6,8 +6,8 @@ that a Kinect v1 (fx 525 px) sees at 1.5, 2.25 and 3 m, on a 640 x 480 grey fram
 frame. Printed per distance: milliseconds a frame on one core for the whole detection (Haar frontal + profile
 both ways, dlib's HOG detector and 68-point model on the upscaled crop, pupils) on the whole frame, and as
 ``hri_features`` runs it (a face of the last frame's size about it first); the ratio of the latter to the
-baseline; the share of frames with landmarks, and the landmarks' median and 95th-percentile distance (frame
-pixels) from the full-resolution portrait's landmarks scaled down. The baseline, measured in the same run on the
+baseline; and, as it runs, the share of frames with landmarks and the landmarks' median and 95th-percentile
+distance (frame pixels) from the full-resolution portrait's landmarks scaled down. The baseline, measured in the same run on the
 same frames, is the Haar frontal-face cascade alone on the whole frame (what finding the face costs without the
 rough pose and the landmarks). Asserts nothing.
 
@@ -67,13 +67,14 @@ def main() -> None:
     for distance_m in (1.5, 2.25, 3.0):
         frames = list(kinect_frames(gray, FX_PX * FACE_M / distance_m, args.frames, rng))
         t0 = time.perf_counter()
-        faces = [detect_face_rgbd(frame) for frame, _ in frames]
+        for frame, _ in frames:
+            detect_face_rgbd(frame)
         ms = (time.perf_counter() - t0) / len(frames) * 1e3
         t0 = time.perf_counter()
-        near = None
+        faces, near = [], None
         for frame, _ in frames:  # as hri_features runs: the last frame's face searched about first
-            face = detect_face_rgbd(frame, near=near)
-            near = face.box_px if face is not None else None
+            faces.append(detect_face_rgbd(frame, near=near))
+            near = faces[-1].box_px if faces[-1] is not None else None
         tracked_ms = (time.perf_counter() - t0) / len(frames) * 1e3
         t0 = time.perf_counter()
         for frame, _ in frames:
