@@ -21,6 +21,7 @@ edge (the features do not fit the head-centred box: a wrong ROI), the record is 
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from collections.abc import Callable
@@ -42,6 +43,8 @@ from estimate.pupil import mono8
 
 DETECTION_MATCH_NS = 50_000_000  # the latest detection within this of a landmark frame is its (1.5 frames at 30 Hz)
 DEPTH_MATCH_NS = 50_000_000  # and the latest depth frame within this of a colour frame is its
+_log = logging.getLogger(__name__)
+
 FACE_WIDTH_M = (0.08, 0.35)  # a Haar face box's width at its depth: a child's face to a head with hair and margin
 NEAR_FOR_NS = 500_000_000  # the last face is searched about first while it is this recent
 
@@ -131,6 +134,7 @@ class HriFeaturesEstimator(Estimator):
         self._depths: deque[Image] = deque(maxlen=2)  # the latest two: a colour frame takes the nearer
         self._waiting: list[tuple[object, np.ndarray]] = []  # colour frames newer than every depth frame yet
         self._last_face: tuple[int, Box, tuple[int, int]] | None = None  # t_ns, box, image shape
+        self._frames = self._faces = 0
 
     def process(self, msg: LogMessage) -> list[Output]:
         record = msg.record
@@ -148,7 +152,13 @@ class HriFeaturesEstimator(Estimator):
         return []
 
     def finish(self) -> list[Output]:
-        return self._ready(lambda color: True)
+        outputs = self._ready(lambda color: True)
+        if not self._frames:
+            _log.warning("hri_features: no colour image on %s: a simulated hri_kinect session carries its landmarks "
+                         "already (run hri_gaze alone); a real one needs the Kinect's color stream", self.color_topic)
+        elif not self._faces:
+            _log.warning("hri_features: no face in any of %d colour frames on %s", self._frames, self.color_topic)
+        return outputs
 
     def _ready(self, due: Callable[[object], bool]) -> list[Output]:
         """The features of the waiting colour frames that ``due`` says are due, in their order."""
@@ -203,6 +213,7 @@ class HriFeaturesEstimator(Estimator):
         size = (gray.shape[1], gray.shape[0])
         plausible = (partial(self._plausible, depth=depth, image_size=size, fx=fx)
                      if depth is not None and fx > 0 else None)
+        self._frames += 1
         face = None
         if gray.size:
             face = detect_face_rgbd(gray, min_face_px=self.min_face_px, plausible=plausible,
@@ -210,6 +221,7 @@ class HriFeaturesEstimator(Estimator):
         if face is None:
             detection, landmarks = FaceDetection(t, ts, frame_id), {}
         else:
+            self._faces += 1
             self._last_face = (t, face.box_px, gray.shape)
             detection = FaceDetection(t, ts, frame_id, *(float(v) for v in face.box_px), face.pose, face.score, True)
             landmarks = face.landmarks_px

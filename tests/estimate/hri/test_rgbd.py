@@ -119,6 +119,19 @@ def test_a_colour_topic_of_depth_images_is_refused(tmp_path, capsys):
     assert "/kinect/color holds 16UC1 images; it reads rgb8, mono8 or compressed" in capsys.readouterr().err
 
 
+def test_a_session_without_colour_or_without_a_face_is_warned_of(tmp_path, caplog):
+    import logging
+
+    sim = tmp_path / "sim.mcap"
+    assert main(["simulate", "hri_kinect", "--out", str(sim), "--duration", "1", "--seed", "1"]) == 0
+    with caplog.at_level(logging.WARNING, logger="estimate.hri.estimator"):
+        replay(sim, tmp_path, "hri_features")
+        assert "no colour image on /kinect/color: a simulated hri_kinect session carries its landmarks" in caplog.text
+        replay(write_session(tmp_path / "b.mcap", np.full((480, 640, 3), 90, np.uint8), None), tmp_path,
+               "hri_features")
+        assert "no face in any of 4 colour frames on /kinect/color" in caplog.text
+
+
 def test_frames_without_a_face_or_without_depth_say_so(tmp_path):
     blank = np.full((480, 640, 3), 90, np.uint8)
     out = replay(write_session(tmp_path / "b.mcap", blank, None), tmp_path, "hri_features", "hri_gaze")
