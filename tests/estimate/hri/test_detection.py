@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import matplotlib
 import numpy as np
 import pytest
 
@@ -16,29 +15,21 @@ pytest.importorskip("dlib", reason="needs gazerig[hri]")
 
 from estimate.hri.detection import (IBUG_68, MIN_EYE_PX, detect_face_rgbd, landmark_depths_m,  # noqa: E402
                                     pupil_px, rough_pose_face)
+from tests.estimate.hri.conftest import in_frame, on_kinect_frame, portrait_bgr  # noqa: E402
 
 OPENCV_DOC = Path("/usr/share/doc/opencv-doc")
 
 
 def portrait_gray() -> np.ndarray:
-    return cv2.imread(str(Path(matplotlib.get_data_path()) / "sample_data" / "grace_hopper.jpg"), cv2.IMREAD_GRAYSCALE)
+    return cv2.cvtColor(portrait_bgr(), cv2.COLOR_BGR2GRAY)
 
 
-def kinect_frame(gray: np.ndarray, face_px: float, face_box_px: float = 222.0) -> tuple[np.ndarray, float, tuple]:
-    """``gray`` scaled so that its face box is ``face_px`` wide, on a 640 x 480 grey frame at its centre: the
-    frame, the scale and the pasted image's offset."""
-    k = face_px / face_box_px
-    small = cv2.resize(gray, None, fx=k, fy=k, interpolation=cv2.INTER_AREA)
-    frame = np.full((480, 640), 128, np.uint8)
-    h, w = min(small.shape[0], 480), min(small.shape[1], 640)
-    oy, ox = (480 - h) // 2, (640 - w) // 2
-    frame[oy:oy + h, ox:ox + w] = small[:h, :w]
-    return frame, k, (ox, oy)
-
-
-def in_frame(p_px: np.ndarray, k: float, offset) -> np.ndarray:
-    """A pixel of the photo in the frame it was scaled into (cv2.resize keeps pixel centres at (i + 0.5) k)."""
-    return (p_px + 0.5) * k - 0.5 + offset
+def kinect_frame(gray: np.ndarray, face_px: float) -> tuple[np.ndarray, float, tuple]:
+    """``gray`` scaled so that its Haar face box is ``face_px`` wide, on a 640 x 480 grey frame: the frame, the
+    scale and the pasted image's offset."""
+    k = face_px / rough_pose_face(gray)[0][2]
+    frame, offset = on_kinect_frame(gray, k)
+    return frame, k, offset
 
 
 def opencv_doc_photo(path: str) -> np.ndarray:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
 import numpy as np
 import pytest
 
@@ -19,6 +18,7 @@ from acquire.log_writer import LogWriter  # noqa: E402
 from acquire.messages import CameraCalibration, Image, PixelEncoding  # noqa: E402
 from estimate.hri.detection import detect_face_rgbd  # noqa: E402
 from rigs.cli import main  # noqa: E402
+from tests.estimate.hri.conftest import in_frame, on_kinect_frame, portrait_bgr  # noqa: E402
 
 FX_PX = 525.0  # the Kinect v1 colour camera's focal length at 640 x 480
 EYE_DISTANCE_M = 0.063
@@ -31,12 +31,9 @@ def kinect_rgbd(photo_bgr: np.ndarray, face_box_px: float) -> tuple[np.ndarray, 
     gray = cv2.cvtColor(photo_bgr, cv2.COLOR_BGR2GRAY)
     face = detect_face_rgbd(gray)
     k = face_box_px / face.box_px[2]
-    small = cv2.resize(photo_bgr, None, fx=k, fy=k, interpolation=cv2.INTER_AREA)
-    rgb = np.full((480, 640, 3), 128, np.uint8)
-    h, w = min(small.shape[0], 480), min(small.shape[1], 640)
-    oy, ox = (480 - h) // 2, (640 - w) // 2
-    rgb[oy:oy + h, ox:ox + w] = cv2.cvtColor(small[:h, :w], cv2.COLOR_BGR2RGB)
-    p = {label: (v + 0.5) * k - 0.5 + (ox, oy) for label, v in face.landmarks_px.items()}
+    frame_bgr, offset = on_kinect_frame(photo_bgr, k)
+    rgb = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
+    p = {label: in_frame(v, k, offset) for label, v in face.landmarks_px.items()}
     eyes_px = np.linalg.norm((p["eye_outer_left"] + p["eye_inner_left"]) / 2
                              - (p["eye_outer_right"] + p["eye_inner_right"]) / 2)
     z_m = FX_PX * EYE_DISTANCE_M / eyes_px
@@ -77,10 +74,6 @@ def replay(log: Path, tmp_path: Path, *estimators: str) -> dict[str, list]:
         for msg in reader.messages():
             records.setdefault(msg.topic, []).append(msg.record)
     return records
-
-
-def portrait_bgr() -> np.ndarray:
-    return cv2.imread(str(Path(matplotlib.get_data_path()) / "sample_data" / "grace_hopper.jpg"))
 
 
 def test_a_face_looking_into_the_kinect_gets_a_gaze_near_the_camera(tmp_path):
